@@ -1,0 +1,22 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>rwbike_bringup</name>
+  <version>0.1.0</version>
+  <description>The rwbike command, parameter files and launch file for the rwbike workspace.</description>
+  <maintainer email="maintainers@rwbike.org">rwbike maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rwbike_msgs_py</exec_depend>
+  <exec_depend>rwbike_plant</exec_depend>
+  <exec_depend>rwbike_imu</exec_depend>
+  <exec_depend>rwbike_control</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

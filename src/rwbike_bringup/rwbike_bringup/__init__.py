@@ -1,0 +1,1 @@
+"""The rwbike command, parameter files and launch file for the rwbike workspace."""

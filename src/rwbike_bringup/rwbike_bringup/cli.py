@@ -1,0 +1,63 @@
+"""The ``rwbike`` command: model, design, simulate, paper, demo, analyze, compare, bag.
+
+Each subcommand lives in its own module of :mod:`rwbike_bringup.commands` with a
+``register(subparsers)`` function that adds its parser and sets ``func``; ``func(args)``
+returns the exit code. A ``ValueError`` (bad input) becomes a one-line message and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Subcommand modules, in the order ``rwbike --help`` lists them.
+SUBCOMMANDS = ('model', 'design', 'simulate', 'paper', 'demo', 'analyze', 'compare', 'bag')
+
+
+class CommandError(Exception):
+    """A failure to report as a one-line message with a non-zero exit code."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand that can be imported."""
+    parser = argparse.ArgumentParser(
+        prog='rwbike',
+        description='Reaction-wheel bicycle robot: model, controller design, simulation, '
+                    'the paper\'s reproduction, and analysis of recorded bags.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f'rwbike_bringup.commands.{name}')
+        except ModuleNotFoundError as exc:
+            if exc.name != f'rwbike_bringup.commands.{name}':
+                raise
+            continue  # not built yet
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``rwbike`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CommandError as exc:
+        print(f'rwbike {args.command}: error: {exc}', file=sys.stderr)
+        return exc.code
+    except ValueError as exc:
+        print(f'rwbike {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'rwbike {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

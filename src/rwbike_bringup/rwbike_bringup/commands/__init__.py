@@ -1,0 +1,1 @@
+"""Subcommands of the ``rwbike`` command, one module each (see :mod:`rwbike_bringup.cli`)."""

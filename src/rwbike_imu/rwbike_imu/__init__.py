@@ -1,0 +1,1 @@
+"""Complementary filter for the rwbike IMU: a pure core and its node."""

@@ -1,0 +1,59 @@
+"""The rwbike interface contract: topic names, QoS profiles, frames and joint names.
+
+Every node takes its names and QoS from here and nowhere else. All topic names are relative
+(no leading slash) except the two that ROS 2 defines as global (``/clock`` and
+``/diagnostics``), so ``--ros-args -r __ns:=/bike1`` or a remap moves a whole robot.
+"""
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+# Topics (see docs/interfaces.md and DESIGN.md's table).
+IMU_RAW_TOPIC = 'imu/data_raw'          # sensor_msgs/Imu, plant/driver -> filter
+IMU_TOPIC = 'imu/data'                  # sensor_msgs/Imu, filter -> controller
+WHEEL_TOPIC = 'wheel/joint_states'      # sensor_msgs/JointState, plant/driver -> controller
+VOLTAGE_TOPIC = 'motor/voltage_cmd'     # std_msgs/Float64, controller -> plant/driver
+TRUE_STATE_TOPIC = 'state/true'         # sensor_msgs/JointState, simulated plant
+ESTIMATE_TOPIC = 'state/estimate'       # sensor_msgs/JointState, controller
+DISTURBANCE_TOPIC = 'disturbance/push'  # geometry_msgs/WrenchStamped, -> simulated plant
+DIAGNOSTICS_TOPIC = '/diagnostics'      # diagnostic_msgs/DiagnosticArray, every node
+CLOCK_TOPIC = '/clock'                  # rosgraph_msgs/Clock, simulated plant in lockstep
+
+# Frames and joints (REP-103: x forward, y left, z up; the tilt is the roll about x).
+BASE_FRAME = 'base_link'
+IMU_FRAME = 'imu_link'
+WHEEL_JOINT = 'reaction_wheel_joint'
+#: Names of the two joints in ``state/true`` and ``state/estimate``: the frame's roll about
+#: the ground line (position = tilt θ) and the wheel relative to the frame (position = φ).
+TILT_JOINT = 'tilt_joint'
+STATE_JOINTS = (TILT_JOINT, WHEEL_JOINT)
+
+# Node names used by the executables (the defaults; a user may rename them).
+PLANT_NODE = 'plant'
+FILTER_NODE = 'imu_filter'
+CONTROLLER_NODE = 'controller'
+
+#: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
+#: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable.
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Commands: only the newest matters, but none may be dropped in lockstep.
+COMMAND_QOS = STREAM_QOS
+#: /clock as rclpy's TimeSource subscribes to it (best effort, depth 1): a reliable
+#: publisher is compatible with it.
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /diagnostics as diagnostic_updater publishes it.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
