@@ -5,7 +5,7 @@ Every node takes its names and QoS from here and nowhere else. All topic names a
 ``/diagnostics``), so ``--ros-args -r __ns:=/bike1`` or a remap moves a whole robot.
 """
 
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # Topics (see docs/interfaces.md and DESIGN.md's table).
 IMU_RAW_TOPIC = 'imu/data_raw'          # sensor_msgs/Imu, plant/driver -> filter

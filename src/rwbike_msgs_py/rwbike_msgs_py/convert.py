@@ -8,7 +8,7 @@ message naming the bad field; they never return a non-finite number.
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -17,7 +17,6 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
 from rwbike_msgs_py.contract import IMU_FRAME, STATE_JOINTS, TILT_JOINT, WHEEL_JOINT
-
 
 # --- time -----------------------------------------------------------------------------------
 

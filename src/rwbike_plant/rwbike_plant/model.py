@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import scipy.linalg
@@ -115,7 +115,7 @@ class BikeParameters:
         return (self.gear_ratio ** 2 * self.torque_constant_nm_per_a
                 * self.back_emf_constant_vs_per_rad / self.motor_resistance_ohm)
 
-    def replace(self, **changes) -> 'BikeParameters':
+    def replace(self, **changes) -> BikeParameters:
         """Return a copy with some fields changed (validated like the constructor)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
