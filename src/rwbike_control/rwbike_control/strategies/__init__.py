@@ -1,0 +1,78 @@
+"""Control strategies (LQR, linear MPC, nonlinear MPC) behind one interface and a factory.
+
+``make_strategy('lqr' | 'lmpc' | 'nmpc', config, **options)`` builds one. The MPC modules
+are imported only when asked for (CasADi takes a while to import).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+
+from .base import ControlResult, Strategy, StrategyConfig
+
+#: Names accepted by the ``strategy`` parameter, the CLI and :func:`make_strategy`.
+STRATEGIES = ('lqr', 'lmpc', 'nmpc')
+
+# name -> (module, class)
+_CLASSES = {
+    'lqr': ('.lqr', 'LqrStrategy'),
+    'lmpc': ('.lmpc', 'LmpcStrategy'),
+    'nmpc': ('.nmpc', 'NmpcStrategy'),
+}
+
+
+def strategy_class(name: str) -> type[Strategy]:
+    """Return the class implementing strategy ``name``.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not one of :data:`STRATEGIES`.
+    """
+    if name not in _CLASSES:
+        raise ValueError(f'unknown strategy {name!r}; allowed: {list(STRATEGIES)}')
+    module, cls = _CLASSES[name]
+    return getattr(importlib.import_module(module, __name__), cls)
+
+
+def strategy_options(name: str) -> tuple[str, ...]:
+    """Names of the keyword options strategy ``name`` accepts besides ``config``."""
+    params = inspect.signature(strategy_class(name).__init__).parameters
+    return tuple(p for p in params if p not in ('self', 'config'))
+
+
+def make_strategy(name: str, config: StrategyConfig | None = None, **options) -> Strategy:
+    """Build a strategy by name.
+
+    Parameters
+    ----------
+    name : {'lqr', 'lmpc', 'nmpc'}
+        The strategy.
+    config : StrategyConfig, optional
+        Weights, horizon, sampling time, voltage limit and model; the paper's values when
+        omitted.
+    **options
+        Strategy-specific options, e.g. ``continuous=True`` or ``discretisation='zoh'`` for
+        LQR, ``solver='ipopt'`` for NMPC (see :func:`strategy_options`).
+
+    Returns
+    -------
+    Strategy
+
+    Raises
+    ------
+    ValueError
+        Unknown name, unknown option, or a configuration the strategy cannot use.
+    """
+    cls = strategy_class(name)
+    allowed = strategy_options(name)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f'unknown option(s) {unknown} for strategy {name!r}; allowed: '
+                         f'{list(allowed)}')
+    return cls(StrategyConfig() if config is None else config, **options)
+
+
+__all__ = ['STRATEGIES', 'ControlResult', 'Strategy', 'StrategyConfig', 'make_strategy',
+           'strategy_class', 'strategy_options']
