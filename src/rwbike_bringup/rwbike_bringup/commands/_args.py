@@ -1,0 +1,86 @@
+"""Argument types and options shared by the offline subcommands (model, design, simulate).
+
+The types turn bad numbers into :class:`argparse.ArgumentTypeError`, which argparse reports
+as ``rwbike <cmd>: error: argument --x: <message>`` with exit code 2 (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from rwbike_plant.model import PRESETS
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = _number(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
+    return value
+
+
+def finite_float(text: str) -> float:
+    """Any finite number."""
+    value = _number(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'must be a finite number, got {text!r}')
+    return value
+
+
+def tilt_deg(text: str) -> float:
+    """An initial tilt in degrees, finite and strictly between -90 and 90."""
+    value = _number(text)
+    if not math.isfinite(value) or not -90.0 < value < 90.0:
+        raise argparse.ArgumentTypeError(
+            f'must be a finite angle in degrees strictly between -90 and 90, got {text!r}')
+    return value
+
+
+def horizon(text: str) -> int:
+    """A prediction horizon N, an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
+    return value
+
+
+def q_diag(text: str) -> tuple[float, float, float, float]:
+    """The diagonal of Q: four comma-separated finite numbers >= 0."""
+    parts = [p.strip() for p in text.split(',')]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(
+            f'must be 4 comma-separated finite numbers >= 0 (the diagonal of Q for tilt, '
+            f'tilt_rate, wheel_angle, wheel_speed), got {text!r}')
+    return values
+
+
+#: ``--solver``/``--nmpc-solver`` names -> the NLP solver names of ``NmpcStrategy``.
+NMPC_SOLVERS = {'sqp': 'sqpmethod', 'ipopt': 'ipopt'}
+
+
+def add_preset(parser: argparse.ArgumentParser) -> None:
+    """``--preset paper|table1`` (default ``paper``)."""
+    parser.add_argument('--preset', default='paper', choices=sorted(PRESETS),
+                        help='model parameters: "paper" reproduces eq. (12), "table1" is '
+                             'Table 1 as printed (default: %(default)s)')
+
+
+def add_json(parser: argparse.ArgumentParser) -> None:
+    """``--json``: strict JSON on stdout instead of text."""
+    parser.add_argument('--json', action='store_true',
+                        help='print strict JSON (for scripts) instead of text')
