@@ -11,16 +11,10 @@ import argparse
 import importlib
 import sys
 
+from rwbike_bringup.errors import CommandError
+
 #: Subcommand modules, in the order ``rwbike --help`` lists them.
 SUBCOMMANDS = ('model', 'design', 'simulate', 'paper', 'demo', 'analyze', 'compare', 'bag')
-
-
-class CommandError(Exception):
-    """A failure to report as a one-line message with a non-zero exit code."""
-
-    def __init__(self, message: str, code: int = 1):
-        super().__init__(message)
-        self.code = code
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,8 +13,8 @@ import os
 
 import numpy as np
 
-from rwbike_bringup.cli import CommandError
 from rwbike_bringup.commands import _args
+from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control import closed_loop
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
