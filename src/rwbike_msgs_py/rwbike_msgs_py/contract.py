@@ -27,6 +27,12 @@ WHEEL_JOINT = 'reaction_wheel_joint'
 TILT_JOINT = 'tilt_joint'
 STATE_JOINTS = (TILT_JOINT, WHEEL_JOINT)
 
+# Keys of the controller's DiagnosticStatus values that the bag analysis reads
+# (`rwbike analyze`): the active strategy ('lqr', 'lmpc', 'nmpc') and the current fault(s),
+# '' (or 'none') when there is none.
+DIAG_KEY_STRATEGY = 'strategy'
+DIAG_KEY_FAULT = 'fault'
+
 # Node names used by the executables (the defaults; a user may rename them).
 PLANT_NODE = 'plant'
 FILTER_NODE = 'imu_filter'
