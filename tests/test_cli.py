@@ -167,7 +167,7 @@ def test_simulate_csv_is_written_and_not_overwritten(rwbike, tmp_path):
     assert len(target.read_text().splitlines()) == 1 + 201
 
 
-# --- rwbike paper / demo ------------------------------------------------------------------
+# --- rwbike paper (rwbike demo, the study over ROS 2: tests/test_demo.py) --------------
 
 @pytest.fixture(scope='module')
 def paper(rwbike):
@@ -209,12 +209,6 @@ def test_paper_runs_match_rows_and_respect_the_limit(paper):
     at_3 = [r for r in paper['runs'] if r['tilt_deg'] == 3.0]
     assert all(r['max_abs_voltage_v'] < 12.0 for r in at_1)  # Table 2: no saturation
     assert all(r['max_abs_voltage_v'] == 12.0 for r in at_3)  # Table 3: saturated
-
-
-def test_demo_runs_the_reproduction(rwbike, paper):
-    demo = run_json(rwbike, 'demo', '--strategy', 'lqr')
-    lqr_rows = [r for r in paper['rows'] if r['strategy'] == 'lqr']
-    assert demo['rows'] == lqr_rows
 
 
 # --- bad input ----------------------------------------------------------------------------
