@@ -13,10 +13,12 @@ from collections.abc import Mapping
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
-from rwbike_msgs_py.contract import IMU_FRAME, STATE_JOINTS, TILT_JOINT, WHEEL_JOINT
+from rwbike_msgs_py.contract import BASE_FRAME, IMU_FRAME, STATE_JOINTS, TILT_JOINT, WHEEL_JOINT
 
 # --- time -----------------------------------------------------------------------------------
 
@@ -197,6 +199,44 @@ def voltage_from_msg(msg: Float64) -> float:
     v = float(msg.data)
     _finite((v,), 'voltage command')
     return v
+
+
+# --- disturbance: disturbance/push --------------------------------------------------------------
+
+def push_msg(torque_nm: float, start_ns: int = 0, frame_id: str = BASE_FRAME) -> WrenchStamped:
+    """A push on the simulated bike: ``torque.x`` = torque about the ground line (N m).
+
+    Positive torque acts in the direction of positive tilt. ``header.stamp`` is when the
+    push starts: 0 (the default) means "as soon as the plant receives it"; a stamp in the
+    future schedules it (lockstep runs can push at an exact simulated time). How long it
+    lasts is the plant's ``push_duration_s`` parameter. Forces and the other torques are 0.
+    """
+    msg = WrenchStamped()
+    msg.header.stamp = ns_to_stamp(start_ns)
+    msg.header.frame_id = frame_id
+    msg.wrench.torque.x = float(torque_nm)
+    return msg
+
+
+def push_from_msg(msg: WrenchStamped) -> tuple[float, int | None]:
+    """``disturbance/push`` to ``(torque_nm, start_ns)``; ``start_ns`` is None for "now".
+
+    Raises
+    ------
+    ValueError
+        If ``torque.x`` is not finite.
+    """
+    torque = float(msg.wrench.torque.x)
+    _finite((torque,), 'push torque.x')
+    start = stamp_to_ns(msg.header.stamp)
+    return torque, (start if start > 0 else None)
+
+
+# --- simulation time: /clock ----------------------------------------------------------------
+
+def clock_msg(t_ns: int) -> Clock:
+    """Integer nanoseconds to ``rosgraph_msgs/Clock``."""
+    return Clock(clock=ns_to_stamp(t_ns))
 
 
 # --- diagnostics ---------------------------------------------------------------------------------

@@ -1,0 +1,382 @@
+"""Complementary filter for the tilt of the bike (the paper's Section 2.1), pure core.
+
+The filter blends the gyro's tilt rate (good at high frequency, drifts) with the
+accelerometer's tilt (unbiased at rest, disturbed by the frame's own acceleration)::
+
+    rate   = ω_x − b                       (gyro x minus the bias estimate)
+    pred   = roll + rate · dt
+    k      = dt / (τ + dt) · w(|a|)         (τ = time_constant_s; w = adaptive weight)
+    roll   = pred + k · wrap(roll_acc − pred),   roll_acc = atan2(a_y, a_z)
+
+``τ`` is the filter's crossover time constant: below ``1/(2πτ)`` Hz the accelerometer wins,
+above it the gyro. (The per-update "gain" of imu_tools-style filters is ``k``; a time
+constant keeps the same filter when the sample rate changes.) The sign conventions are
+those of ``rwbike_plant.sensors``: with the IMU frame rolled by θ about x, a resting
+accelerometer reads ``(0, g sin θ, g cos θ)``.
+
+- **Adaptive weight** ``w``: the accelerometer is trusted fully while its magnitude is
+  within 10 % of g, not at all beyond 20 %, linearly in between (off with
+  ``adaptive_gain=False``: ``w = 1``).
+- **Start-up calibration** over the first ``calibration_duration_s`` of samples (by their
+  stamps). The filter runs normally meanwhile (estimates are flagged ``calibrated=False``).
+  At the end, if the robot was at rest (gyro standard deviation below
+  ``rest_gyro_threshold_rad_s`` and mean ``| |a| − g |`` below ``rest_accel_threshold_m_s2``),
+  the gyro bias becomes the mean gyro reading and the roll the mean accelerometer's roll —
+  at whatever tilt the robot rests: nothing assumes it upright. If it moved (a simulated bike
+  that is balanced from t = 0, a hand that shook it), the calibration is *refused* and the
+  prior bias ``initial_gyro_bias_rad_s`` stays; :attr:`ComplementaryFilter.calibration`
+  says which. With ``calibration_duration_s = 0`` the first sample initialises the roll
+  from the accelerometer and is returned at once.
+- **Bias tracking at rest** (``estimate_bias``): while the bias-corrected gyro, smoothed over
+  0.1 s, stays below ``rest_gyro_threshold_rad_s`` and ``| |a| − g |`` below
+  ``rest_accel_threshold_m_s2`` for ``rest_duration_s``, the bias follows the gyro with time
+  constant ``bias_time_constant_s``. (A balanced bike's mean tilt rate is 0, so this also
+  works while it balances.)
+- **Bad samples** raise :class:`RejectedSampleError` (a ``ValueError``), are counted in
+  :attr:`ComplementaryFilter.rejected` and leave the state untouched: non-finite values,
+  readings beyond the sensor's range, stamps not after the previous sample, an
+  accelerometer too far from g to initialise from. A stamp more than ``max_gap_s`` after the
+  previous sample re-initialises the roll from the accelerometer (counted in
+  :attr:`ComplementaryFilter.reinitialisations`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import NoReturn
+
+import numpy as np
+
+#: The adaptive weight is 1 below this fraction of g of magnitude error, 0 above the next.
+ADAPTIVE_FULL_TRUST = 0.1
+ADAPTIVE_NO_TRUST = 0.2
+#: Initialising needs an accelerometer magnitude within this fraction of g.
+INIT_ACCEL_TOLERANCE = 0.5
+#: Smoothing of the gyro for the rest test (s).
+REST_SMOOTHING_S = 0.1
+
+#: Reasons a sample can be rejected (keys of :attr:`ComplementaryFilter.rejected`).
+REJECT_REASONS = ('non_finite', 'out_of_range', 'stamp_not_increasing', 'accel_unusable')
+
+
+class RejectedSampleError(ValueError):
+    """A sample the filter refused; ``reason`` is one of :data:`REJECT_REASONS`."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Settings of the complementary filter (validated on construction).
+
+    Attributes
+    ----------
+    time_constant_s : float
+        τ > 0: crossover time constant between gyro and accelerometer (s).
+    adaptive_gain : bool
+        Lower the accelerometer's weight when ``|a|`` departs from g.
+    gravity_m_s2 : float
+        g (m/s²), > 0.
+    calibration_duration_s : float
+        Start-up calibration length (s, ≥ 0; 0 = none).
+    initial_gyro_bias_rad_s : float
+        Gyro x bias assumed before any calibration or tracking (rad/s).
+    estimate_bias : bool
+        Track the gyro bias while at rest.
+    bias_time_constant_s : float
+        Time constant of the bias tracking (s), > 0.
+    rest_gyro_threshold_rad_s : float
+        Rest test on the bias-corrected gyro (rad/s), > 0.
+    rest_accel_threshold_m_s2 : float
+        Rest test on ``| |a| − g |`` (m/s²), > 0.
+    rest_duration_s : float
+        How long the rest test must hold before the bias moves (s), ≥ 0.
+    max_gap_s : float
+        A longer gap between stamps re-initialises the filter (s), > 0.
+    max_accel_m_s2, max_gyro_rad_s : float
+        Readings beyond these (per axis) are rejected as absurd; defaults are the largest
+        full scales of an LSM303/L3GD20-class part (16 g, 2000 °/s).
+    """
+
+    time_constant_s: float = 1.0
+    adaptive_gain: bool = True
+    gravity_m_s2: float = 9.81
+    calibration_duration_s: float = 1.0
+    initial_gyro_bias_rad_s: float = 0.0
+    estimate_bias: bool = True
+    bias_time_constant_s: float = 2.0
+    rest_gyro_threshold_rad_s: float = 0.03
+    rest_accel_threshold_m_s2: float = 0.5
+    rest_duration_s: float = 0.5
+    max_gap_s: float = 0.1
+    max_accel_m_s2: float = 16 * 9.81
+    max_gyro_rad_s: float = math.radians(2000.0)
+
+    def __post_init__(self):
+        positive = ('time_constant_s', 'gravity_m_s2', 'bias_time_constant_s',
+                    'rest_gyro_threshold_rad_s', 'rest_accel_threshold_m_s2', 'max_gap_s',
+                    'max_accel_m_s2', 'max_gyro_rad_s')
+        for name in positive:
+            v = getattr(self, name)
+            if not _is_number(v) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
+        for name in ('calibration_duration_s', 'rest_duration_s'):
+            v = getattr(self, name)
+            if not _is_number(v) or not math.isfinite(v) or v < 0:
+                raise ValueError(f'{name} must be a finite number >= 0, got {v!r}')
+        v = self.initial_gyro_bias_rad_s
+        if not _is_number(v) or not math.isfinite(v) or abs(v) > self.max_gyro_rad_s:
+            raise ValueError(f'initial_gyro_bias_rad_s must be finite and within '
+                             f'±{self.max_gyro_rad_s:g} rad/s, got {v!r}')
+
+    def replace(self, **changes) -> FilterConfig:
+        """A copy with some fields changed (validated; unknown names refused)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(f'unknown filter setting(s) {unknown}; allowed: {sorted(names)}')
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The filter's output for one accepted sample."""
+
+    stamp_ns: int
+    roll: float          #: tilt θ (rad), in (−π, π]
+    roll_rate: float     #: bias-corrected gyro x (rad/s)
+    calibrated: bool     #: False while the start-up calibration is running
+    accel_weight: float  #: the adaptive weight w used for this update (0..1)
+
+
+@dataclass
+class Calibration:
+    """Outcome of the start-up calibration."""
+
+    state: str = 'pending'   #: 'pending', 'running', 'done', 'refused', 'skipped'
+    samples: int = 0
+    gyro_std_rad_s: float = math.nan
+    accel_error_m_s2: float = math.nan
+
+
+def accel_roll(accel) -> float:
+    """Roll seen by the accelerometer, ``atan2(a_y, a_z)`` (rad)."""
+    return math.atan2(float(accel[1]), float(accel[2]))
+
+
+def adaptive_weight(accel_norm: float, gravity_m_s2: float) -> float:
+    """Weight of the accelerometer for a reading of magnitude ``accel_norm``, in [0, 1]."""
+    err = abs(accel_norm - gravity_m_s2) / gravity_m_s2
+    if err <= ADAPTIVE_FULL_TRUST:
+        return 1.0
+    if err >= ADAPTIVE_NO_TRUST:
+        return 0.0
+    return (ADAPTIVE_NO_TRUST - err) / (ADAPTIVE_NO_TRUST - ADAPTIVE_FULL_TRUST)
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped to (−π, π]."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class ComplementaryFilter:
+    """The tilt estimator: feed it raw IMU samples in stamp order with :meth:`update`.
+
+    Parameters
+    ----------
+    config : FilterConfig, optional
+        May be replaced at any time through :attr:`config` (the state is kept).
+    """
+
+    def __init__(self, config: FilterConfig | None = None):
+        self._config = config or FilterConfig()
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self.accepted = 0
+        self.reinitialisations = 0
+        self.last_rejection = ''
+        self._bias = np.array([self._config.initial_gyro_bias_rad_s, 0.0, 0.0])
+        self._roll: float | None = None
+        self._t_ns: int | None = None
+        self._rest_ema = np.zeros(3)
+        self._rest_time_s = 0.0
+        self.calibration = Calibration()
+        self._cal_start_ns: int | None = None
+        self._cal_sums: dict[str, np.ndarray | float] = {}
+
+    # --- settings and state -----------------------------------------------------------------
+
+    @property
+    def config(self) -> FilterConfig:
+        """The settings; assigning a new :class:`FilterConfig` keeps the state.
+
+        A changed ``initial_gyro_bias_rad_s`` replaces the current x bias estimate.
+        """
+        return self._config
+
+    @config.setter
+    def config(self, config: FilterConfig) -> None:
+        if not isinstance(config, FilterConfig):
+            raise ValueError(f'config must be a FilterConfig, got {type(config).__name__}')
+        # A new prior bias is taken as the current estimate (the user knows better now).
+        if config.initial_gyro_bias_rad_s != self._config.initial_gyro_bias_rad_s:
+            self._bias[0] = config.initial_gyro_bias_rad_s
+        self._config = config
+
+    @property
+    def initialised(self) -> bool:
+        """True once a sample has set the roll."""
+        return self._roll is not None
+
+    @property
+    def roll(self) -> float | None:
+        """Current roll estimate (rad), None before the first sample."""
+        return self._roll
+
+    @property
+    def gyro_bias(self) -> np.ndarray:
+        """Current gyro bias estimate (rad/s), shape (3,)."""
+        return self._bias.copy()
+
+    @property
+    def at_rest(self) -> bool:
+        """True while the rest test has held for ``rest_duration_s``."""
+        return self._rest_time_s >= self._config.rest_duration_s and self._rest_time_s > 0
+
+    @property
+    def calibrated(self) -> bool:
+        """True once the start-up calibration is over (done, refused or skipped)."""
+        return self.calibration.state in ('done', 'refused', 'skipped')
+
+    # --- the update ------------------------------------------------------------------------
+
+    def update(self, stamp_ns: int, accel, gyro) -> Estimate:
+        """Process one raw sample: accelerometer (m/s²) and gyro (rad/s) in the IMU frame.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Sample time (ns); must be after the previous accepted sample's.
+        accel, gyro : array_like, shape (3,)
+
+        Returns
+        -------
+        Estimate
+
+        Raises
+        ------
+        RejectedSampleError
+            If the sample is refused (the state is untouched and the reason counted).
+        """
+        cfg = self._config
+        try:
+            a = np.asarray(accel, dtype=float).reshape(3)
+            w = np.asarray(gyro, dtype=float).reshape(3)
+            t = int(stamp_ns)
+        except (TypeError, ValueError, OverflowError):
+            self._reject('non_finite', f'sample is not three accelerometer and three gyro '
+                                       f'numbers and an integer stamp: {accel!r}, {gyro!r}, '
+                                       f'{stamp_ns!r}')
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))):
+            self._reject('non_finite', f'sample is not finite: accel {a.tolist()}, '
+                                       f'gyro {w.tolist()}')
+        if np.max(np.abs(a)) > cfg.max_accel_m_s2 or np.max(np.abs(w)) > cfg.max_gyro_rad_s:
+            self._reject('out_of_range',
+                         f'sample beyond the sensor range (±{cfg.max_accel_m_s2:g} m/s², '
+                         f'±{cfg.max_gyro_rad_s:g} rad/s): accel {a.tolist()}, '
+                         f'gyro {w.tolist()}')
+        if self._t_ns is not None and t <= self._t_ns:
+            self._reject('stamp_not_increasing',
+                         f'stamp {t} ns is not after the previous sample ({self._t_ns} ns)')
+        norm = float(np.linalg.norm(a))
+        gap = self._t_ns is not None and (t - self._t_ns) * 1e-9 > cfg.max_gap_s
+        if self._roll is None or gap:
+            if abs(norm - cfg.gravity_m_s2) > INIT_ACCEL_TOLERANCE * cfg.gravity_m_s2:
+                self._reject('accel_unusable',
+                             f'cannot initialise the roll from an accelerometer reading of '
+                             f'{norm:.3g} m/s² (needs g ± {INIT_ACCEL_TOLERANCE:.0%})')
+            if gap:
+                self.reinitialisations += 1
+            return self._initialise(t, a, w, norm)
+
+        dt = (t - self._t_ns) * 1e-9
+        weight = adaptive_weight(norm, cfg.gravity_m_s2) if cfg.adaptive_gain else 1.0
+        rate = w[0] - self._bias[0]
+        pred = self._roll + rate * dt
+        k = dt / (cfg.time_constant_s + dt) * weight
+        self._roll = wrap_angle(pred + k * wrap_angle(accel_roll(a) - pred))
+        self._t_ns = t
+        self.accepted += 1
+        self._calibrate(t, a, w, norm)
+        self._track_bias(dt, a, w, norm)
+        return Estimate(t, self._roll, float(w[0] - self._bias[0]), self.calibrated, weight)
+
+    def _initialise(self, t: int, a: np.ndarray, w: np.ndarray, norm: float) -> Estimate:
+        cfg = self._config
+        self._roll = wrap_angle(accel_roll(a))  # atan2 gives -π for (-0, -z)
+        self._t_ns = t
+        self.accepted += 1
+        self._rest_ema[:] = 0.0
+        self._rest_time_s = 0.0
+        if not self.calibrated:  # first sample, or a gap during the calibration: (re)start
+            if cfg.calibration_duration_s == 0:
+                self.calibration.state = 'skipped'
+            else:
+                self.calibration = Calibration(state='running')
+                self._cal_start_ns = t
+                self._cal_sums = {'n': 0.0, 'w': np.zeros(3), 'w2': np.zeros(3),
+                                  'a': np.zeros(3), 'err': 0.0}
+                self._calibrate(t, a, w, norm)
+        weight = adaptive_weight(norm, cfg.gravity_m_s2) if cfg.adaptive_gain else 1.0
+        return Estimate(t, self._roll, float(w[0] - self._bias[0]), self.calibrated, weight)
+
+    def _calibrate(self, t: int, a: np.ndarray, w: np.ndarray, norm: float) -> None:
+        if self.calibration.state != 'running':
+            return
+        cfg = self._config
+        s = self._cal_sums
+        s['n'] += 1
+        s['w'] += w
+        s['w2'] += w * w
+        s['a'] += a
+        s['err'] += abs(norm - cfg.gravity_m_s2)
+        n = s['n']
+        self.calibration.samples = int(n)
+        if (t - self._cal_start_ns) * 1e-9 < cfg.calibration_duration_s:
+            return
+        mean_w = s['w'] / n
+        std_w = float(np.sqrt(max(0.0, float(np.max(s['w2'] / n - mean_w ** 2)))))
+        err = s['err'] / n
+        self.calibration.gyro_std_rad_s = std_w
+        self.calibration.accel_error_m_s2 = err
+        if std_w <= cfg.rest_gyro_threshold_rad_s and err <= cfg.rest_accel_threshold_m_s2 \
+                and np.all(np.abs(mean_w) <= cfg.max_gyro_rad_s):
+            self._bias = mean_w.copy()
+            self._roll = wrap_angle(accel_roll(s['a'] / n))
+            self.calibration.state = 'done'
+        else:
+            self.calibration.state = 'refused'
+
+    def _track_bias(self, dt: float, a: np.ndarray, w: np.ndarray, norm: float) -> None:
+        cfg = self._config
+        alpha = min(1.0, dt / REST_SMOOTHING_S)
+        self._rest_ema += alpha * ((w - self._bias) - self._rest_ema)
+        resting = (float(np.linalg.norm(self._rest_ema)) < cfg.rest_gyro_threshold_rad_s
+                   and abs(norm - cfg.gravity_m_s2) < cfg.rest_accel_threshold_m_s2)
+        self._rest_time_s = self._rest_time_s + dt if resting else 0.0
+        if cfg.estimate_bias and self.calibrated and self.at_rest:
+            beta = min(1.0, dt / cfg.bias_time_constant_s)
+            self._bias += beta * (w - self._bias)
+
+    def _reject(self, reason: str, message: str) -> NoReturn:
+        self.rejected[reason] += 1
+        self.last_rejection = message
+        raise RejectedSampleError(reason, message)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -1,0 +1,211 @@
+"""The IMU filter: ``ros2 run rwbike_imu complementary_filter`` (node ``imu_filter``).
+
+Subscribes ``imu/data_raw`` and publishes ``imu/data`` (``convert.roll_imu``: orientation =
+roll θ about x, angular velocity = bias-corrected gyro x) with the input's stamp and frame,
+one output per accepted input. The algorithm is :mod:`rwbike_imu.complementary`.
+
+- Samples are refused — counted by reason in ``/diagnostics``, nothing published, the node
+  keeps running — when they are not finite, beyond the sensor's range, not after the
+  previous stamp, unusable to initialise from, or in another frame than
+  ``expected_frame_id`` (default ``imu_link``; empty accepts any frame).
+- During the start-up calibration (``calibration_duration_s``, default 1 s) the filter
+  already publishes its running estimate, marked not yet valid by
+  ``orientation_covariance[0] =`` :data:`CALIBRATING_ROLL_VARIANCE_RAD2`; afterwards it is
+  ``roll_variance_rad2``. ``calibration_duration_s:=0`` skips the calibration: the first
+  sample is passed straight through (roll from its accelerometer). See the core's docstring
+  for what the calibration can and cannot learn when the robot starts tilted.
+- Every setting of :class:`rwbike_imu.complementary.FilterConfig` is a parameter of the same
+  name, changeable at run time (validated in the on-set callback, applied from the next
+  sample, the filter state kept).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+
+from rwbike_imu.complementary import (
+    REJECT_REASONS,
+    ComplementaryFilter,
+    FilterConfig,
+    RejectedSampleError,
+)
+from rwbike_msgs_py import contract, convert, params, shutdown
+
+#: Orientation variance published while the start-up calibration runs: "not yet valid".
+CALIBRATING_ROLL_VARIANCE_RAD2 = 1.0
+
+_DESCRIPTIONS = {
+    'time_constant_s': ('Crossover time constant between gyro and accelerometer (s); the '
+                        'accelerometer weight per update is dt / (tau + dt)', (0.0, 100.0),
+                        True),
+    'adaptive_gain': ('Lower the accelerometer weight when |a| departs from g (1 within '
+                      '10 %, 0 beyond 20 %)', None, False),
+    'gravity_m_s2': ('g (m/s^2)', (0.0, 100.0), True),
+    'calibration_duration_s': ('Start-up calibration at rest (s); 0 = none, the first sample '
+                               'passes straight through', (0.0, 60.0), False),
+    'initial_gyro_bias_rad_s': ('Gyro x bias assumed until calibrated or tracked (rad/s); '
+                                'setting it at run time resets the estimate', (-1.0, 1.0),
+                                False),
+    'estimate_bias': ('Track the gyro bias while the robot is at rest', None, False),
+    'bias_time_constant_s': ('Time constant of the bias tracking (s)', (0.0, 1000.0), True),
+    'rest_gyro_threshold_rad_s': ('Rest test: bias-corrected gyro below this (rad/s)',
+                                  (0.0, 10.0), True),
+    'rest_accel_threshold_m_s2': ('Rest test: | |a| - g | below this (m/s^2)', (0.0, 50.0),
+                                  True),
+    'rest_duration_s': ('Rest test must hold this long before the bias moves (s)',
+                        (0.0, 60.0), False),
+    'max_gap_s': ('A longer gap between stamps re-initialises the roll (s)', (0.0, 10.0),
+                  True),
+    'max_accel_m_s2': ('Readings beyond this (per axis) are absurd and refused (m/s^2)',
+                       (0.0, 10000.0), True),
+    'max_gyro_rad_s': ('Readings beyond this (per axis) are absurd and refused (rad/s)',
+                       (0.0, 1000.0), True),
+}
+_CONFIG_FIELDS = [f.name for f in dataclasses.fields(FilterConfig)]
+
+
+def filter_config(values: dict) -> FilterConfig:
+    """``FilterConfig`` from the node's parameter values; ValueError naming a bad value."""
+    return FilterConfig(**{name: values[name] for name in _CONFIG_FIELDS})
+
+
+class FilterNode(Node):
+    """The complementary filter node (see the module docstring)."""
+
+    def __init__(self):
+        super().__init__(contract.FILTER_NODE)
+        rules = params.rules(self)
+        defaults = FilterConfig()
+        for name in _CONFIG_FIELDS:
+            description, bounds, exclusive = _DESCRIPTIONS[name]
+            default = getattr(defaults, name)
+            rules.declare(name, float(default) if bounds else bool(default), description,
+                          range=bounds, min_exclusive=exclusive)
+        rules.add_check(lambda v: filter_config(v) and None)
+        rules.declare('expected_frame_id', contract.IMU_FRAME,
+                      'Frame the raw samples must be in; other frames are refused (empty: '
+                      'accept any)')
+        rules.declare('roll_variance_rad2', 1e-4, 'orientation_covariance[0] of imu/data once '
+                      'calibrated (rad^2)', range=(0.0, 10.0))
+        rules.declare('diagnostics_period_s', 1.0, 'Period of /diagnostics (wall clock, s)',
+                      range=(0.05, 60.0), read_only=True)
+        values = rules.values()
+        self.filter = ComplementaryFilter(filter_config(values))
+        self.expected_frame_id = values['expected_frame_id']
+        self.roll_variance = values['roll_variance_rad2']
+        self.wrong_frame = 0
+        self._rejected_at_last_diag = 0
+
+        self._pub = self.create_publisher(Imu, contract.IMU_TOPIC, contract.STREAM_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                               contract.DIAGNOSTICS_QOS)
+        self.create_subscription(Imu, contract.IMU_RAW_TOPIC, self._on_raw, contract.STREAM_QOS)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        # Wall clock: diagnostics keep coming while a lockstep simulation waits.
+        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        cfg = self.filter.config
+        self.get_logger().info(
+            f'complementary filter: tau {cfg.time_constant_s:g} s, calibration '
+            f'{cfg.calibration_duration_s:g} s, frame {self.expected_frame_id or "(any)"}')
+
+    def _apply_parameters(self, changed) -> None:
+        values = params.changed(changed)
+        all_values = params.rules(self).values()
+        if set(values) & set(_CONFIG_FIELDS):
+            self.filter.config = filter_config(all_values)
+        self.expected_frame_id = all_values['expected_frame_id']
+        self.roll_variance = all_values['roll_variance_rad2']
+        self.get_logger().info(f'parameters changed: {values}')
+
+    @property
+    def rejected_total(self) -> int:
+        """Samples refused so far, for any reason."""
+        return sum(self.filter.rejected.values()) + self.wrong_frame
+
+    def _on_raw(self, msg: Imu) -> None:
+        frame = msg.header.frame_id
+        if self.expected_frame_id and frame != self.expected_frame_id:
+            self.wrong_frame += 1
+            self.filter.last_rejection = (f'frame_id {frame!r} is not the expected '
+                                          f'{self.expected_frame_id!r}')
+            self.get_logger().warning(f'sample refused: {self.filter.last_rejection}',
+                                      throttle_duration_sec=1.0)
+            return
+        a, w = msg.linear_acceleration, msg.angular_velocity
+        try:
+            est = self.filter.update(convert.stamp_to_ns(msg.header.stamp),
+                                     (a.x, a.y, a.z), (w.x, w.y, w.z))
+        except RejectedSampleError as err:
+            self.get_logger().warning(f'sample refused ({err.reason}): {err}',
+                                      throttle_duration_sec=1.0)
+            return
+        variance = self.roll_variance if est.calibrated else CALIBRATING_ROLL_VARIANCE_RAD2
+        self._pub.publish(convert.roll_imu(est.roll, est.roll_rate, est.stamp_ns, frame,
+                                           roll_variance=variance))
+
+    def _publish_diagnostics(self) -> None:
+        f = self.filter
+        total = self.rejected_total
+        level, message = 'OK', 'filtering'
+        if not f.initialised:
+            message = 'waiting for a usable sample'
+        elif not f.calibrated:
+            message = 'calibrating'
+        elif f.calibration.state == 'refused':
+            message = 'filtering (start-up calibration refused: the robot moved)'
+        if total > self._rejected_at_last_diag:
+            level = 'WARN'
+            message += f'; {total - self._rejected_at_last_diag} sample(s) refused'
+        self._rejected_at_last_diag = total
+        values = {'accepted': f.accepted, 'rejected': total, 'rejected_wrong_frame':
+                  self.wrong_frame}
+        values.update({f'rejected_{reason}': f.rejected[reason] for reason in REJECT_REASONS})
+        bias = f.gyro_bias
+        values.update({
+            'reinitialisations': f.reinitialisations,
+            'gyro_bias_x_rad_s': float(bias[0]), 'gyro_bias_y_rad_s': float(bias[1]),
+            'gyro_bias_z_rad_s': float(bias[2]),
+            'calibration': f.calibration.state, 'calibration_samples': f.calibration.samples,
+            'calibration_gyro_std_rad_s': f.calibration.gyro_std_rad_s,
+            'at_rest': f.at_rest,
+            'roll_rad': f.roll if f.roll is not None else float('nan'),
+            'last_rejection': f.last_rejection,
+        })
+        status = convert.diagnostic_status(f'{self.get_name()}: complementary filter',
+                                           'rwbike_imu', level, message, values)
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
+
+
+def main(args=None):
+    """Entry point of ``ros2 run rwbike_imu complementary_filter``; returns the exit status."""
+    shutdown.init(args)  # rclpy without its signal handlers: see rwbike_msgs_py.shutdown
+    node = None
+    try:
+        try:
+            node = FilterNode()
+        except ValueError as err:  # a refused start-up parameter: say which, no traceback
+            get_logger(contract.FILTER_NODE).fatal(str(err))
+            return 2
+        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,438 @@
+"""Stepping logic of the simulated plant, for both modes (pure core, no ROS).
+
+:class:`PlantCore` holds the state, the held motor voltage and the pending pushes, integrates
+the nonlinear model (:func:`rwbike_plant.model.integrate`, RK4) between *breakpoints* (sample
+instants, push start/end) and samples the sensors on their grids. Two drivers sit on it:
+
+- :class:`LockstepPlant` — the plant owns time (docs/architecture.md, "Lockstep protocol").
+  ``start()`` gives the samples at ``t_0``; each ``step(voltage)`` holds the voltage over one
+  control period ``[t_k, t_{k+1})`` and returns the samples inside the period followed by
+  the samples at ``t_{k+1}``. Every stream (IMU, encoder, truth) has a sample at every
+  period boundary, so a controller ticking at ``t_k`` always finds samples stamped exactly
+  ``t_k``; a stream's period must divide the control period (a slower stream is sampled at
+  every boundary all the same). Deterministic: the same parameters, seed and commands
+  give the same samples.
+- :class:`RealtimePlant` — the plant follows a clock it is given (the wall clock in the
+  node): ``tick(now_ns)`` integrates up to ``now_ns`` and returns the samples that fell
+  due; the newest command is held; a watchdog applies 0 V when no command came for
+  ``command_timeout_s``.
+
+Times are integer nanoseconds (compared for equality); the sample grid of each stream is
+``start + n · period`` with ``period = round(1e9 / rate_hz)`` ns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rwbike_plant import model
+from rwbike_plant.model import BikeParameters
+from rwbike_plant.sensors import EncoderModel, EncoderSample, ImuModel, ImuSample
+
+#: Names of the sample streams, in the order their samples are published at one instant.
+STREAMS = ('imu', 'encoder', 'truth')
+
+
+def period_ns(rate_hz: float, name: str = 'rate_hz') -> int:
+    """Sample period in integer nanoseconds for a rate in Hz (rounded to 1 ns)."""
+    rate = model.check_positive(rate_hz, name)
+    period = int(round(1e9 / rate))
+    if period < 1:
+        raise ValueError(f'{name} must be at most 1e9 Hz, got {rate_hz!r}')
+    return period
+
+
+def clamp_voltage(voltage: float, limit_v: float) -> float:
+    """``voltage`` clipped to ``[-limit_v, limit_v]``."""
+    return max(-limit_v, min(limit_v, voltage))
+
+
+@dataclass(frozen=True)
+class Push:
+    """An external torque about the ground line, ``torque_nm`` over ``[start_ns, end_ns)``."""
+
+    start_ns: int
+    end_ns: int
+    torque_nm: float
+
+
+@dataclass(frozen=True)
+class Samples:
+    """The sensor readings at one instant; a stream that has no sample then is ``None``."""
+
+    stamp_ns: int
+    imu: ImuSample | None = None
+    encoder: EncoderSample | None = None
+    truth: np.ndarray | None = None
+
+
+@dataclass
+class PlantCounters:
+    """What the plant counts for its diagnostics."""
+
+    commands_received: int = 0
+    commands_rejected: int = 0
+    pushes_received: int = 0
+    pushes_rejected: int = 0
+    watchdog_trips: int = 0
+    skipped_s: float = 0.0
+    last_rejection: str = ''
+
+
+@dataclass
+class _Stream:
+    period_ns: int
+    anchor_ns: int
+    next_ns: int = field(default=0)
+
+    def after(self, t_ns: int) -> int:
+        """The first grid instant strictly after ``t_ns``."""
+        n = (t_ns - self.anchor_ns) // self.period_ns + 1
+        return self.anchor_ns + n * self.period_ns
+
+
+class PlantCore:
+    """State, held voltage, pushes and sensor grids of the simulated plant.
+
+    Parameters
+    ----------
+    params : BikeParameters
+    initial_state : array_like, shape (4,)
+        ``[tilt, tilt_rate, wheel_angle, wheel_speed]`` at ``start_ns``.
+    start_ns : int
+        Time of the initial state (ns); the sample grids are anchored here.
+    imu : ImuModel
+    encoder : EncoderModel
+    rates_hz : dict
+        Sample rate of each stream of :data:`STREAMS` (Hz).
+    physics_step_s : float
+        Largest RK4 step (s); each interval between breakpoints is split into equal steps
+        no longer than this (as :func:`rwbike_plant.model.integrate` does).
+    voltage_limit_v : float
+        Supply voltage: the applied voltage is the command clipped to ±this.
+    push_duration_s : float
+        How long a push lasts (s).
+    """
+
+    def __init__(self, params: BikeParameters, initial_state, start_ns: int, *,
+                 imu: ImuModel, encoder: EncoderModel, rates_hz: dict,
+                 physics_step_s: float = 0.001, voltage_limit_v: float = 12.0,
+                 push_duration_s: float = 0.1):
+        self.params = params
+        self._x = model.check_state(initial_state, 'initial state').copy()
+        self._t_ns = int(start_ns)
+        self.imu = imu
+        self.encoder = encoder
+        missing = set(STREAMS) - set(rates_hz)
+        if missing:
+            raise ValueError(f'rates_hz lacks {sorted(missing)}; needs {list(STREAMS)}')
+        self._streams = {name: _Stream(period_ns(rates_hz[name], f'{name}_rate_hz'),
+                                       self._t_ns, self._t_ns) for name in STREAMS}
+        self.physics_step_s = model.check_positive(physics_step_s, 'physics_step_s')
+        self.voltage_limit_v = model.check_positive(voltage_limit_v, 'voltage_limit_v')
+        self.push_duration_s = model.check_positive(push_duration_s, 'push_duration_s')
+        self.commanded_v = 0.0
+        self.forced_zero = False  # the watchdog's 0 V
+        self._pushes: list[Push] = []
+        self.counters = PlantCounters()
+
+    # --- what the plant is doing now -------------------------------------------------------
+
+    @property
+    def t_ns(self) -> int:
+        """Current simulated time (ns)."""
+        return self._t_ns
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current state (a copy)."""
+        return self._x.copy()
+
+    @property
+    def applied_v(self) -> float:
+        """Voltage applied to the motor now (V): the command clipped, or 0 on watchdog."""
+        if self.forced_zero:
+            return 0.0
+        return clamp_voltage(self.commanded_v, self.voltage_limit_v)
+
+    def disturbance_nm(self, t_ns: int | None = None) -> float:
+        """Sum of the pushes active at ``t_ns`` (default now), N m."""
+        t = self._t_ns if t_ns is None else t_ns
+        return float(sum(p.torque_nm for p in self._pushes if p.start_ns <= t < p.end_ns))
+
+    @property
+    def pushes(self) -> tuple[Push, ...]:
+        """Pushes not yet over."""
+        return tuple(self._pushes)
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def command(self, voltage: float) -> float:
+        """Hold a new motor voltage command from now on; return the voltage applied.
+
+        Raises
+        ------
+        ValueError
+            If the command is not a finite number (it is counted and not applied).
+        """
+        self.counters.commands_received += 1
+        try:
+            v = float(voltage)
+        except (TypeError, ValueError):
+            v = math.nan
+        if not math.isfinite(v):
+            self.counters.commands_rejected += 1
+            self.counters.last_rejection = f'voltage command {voltage!r} is not finite'
+            raise ValueError(f'voltage command must be a finite number (V), got {voltage!r}')
+        self.commanded_v = v
+        return self.applied_v
+
+    def push(self, torque_nm: float, start_ns: int | None = None) -> Push:
+        """Schedule a push of ``torque_nm`` (N m, positive in the tilt direction).
+
+        It starts at ``start_ns`` or now, whichever is later, and lasts ``push_duration_s``.
+
+        Raises
+        ------
+        ValueError
+            If the torque is not finite (counted, not applied).
+        """
+        self.counters.pushes_received += 1
+        tq = float(torque_nm)
+        if not math.isfinite(tq):
+            self.counters.pushes_rejected += 1
+            self.counters.last_rejection = f'push torque {torque_nm!r} is not finite'
+            raise ValueError(f'push torque must be a finite number (N m), got {torque_nm!r}')
+        start = self._t_ns if start_ns is None else max(int(start_ns), self._t_ns)
+        p = Push(start, start + int(round(self.push_duration_s * 1e9)), tq)
+        self._pushes.append(p)
+        return p
+
+    # --- time -------------------------------------------------------------------------------
+
+    def sample(self, streams=None) -> Samples:
+        """Read the streams due now (or those named in ``streams``, due or not).
+
+        Each stream read moves its next sample to the first grid instant after now.
+        """
+        t = self._t_ns
+        names = [n for n in STREAMS if (streams is not None and n in streams)
+                 or (streams is None and self._streams[n].next_ns == t)]
+        readings = {}
+        for name in names:
+            stream = self._streams[name]
+            stream.next_ns = stream.after(t)
+            readings[name] = self._read(name)
+        return Samples(stamp_ns=t, **readings)
+
+    def _read(self, name: str):
+        x = self._x
+        if name == 'imu':
+            tilt_acc = model.dynamics(self.params, x, self.applied_v, self.disturbance_nm())[1]
+            return self.imu.sample(x[0], x[1], tilt_acc)
+        if name == 'encoder':
+            return self.encoder.sample(self._t_ns, x[2], x[3])
+        return x.copy()
+
+    def next_sample_ns(self) -> int:
+        """The earliest instant at which a stream is due."""
+        return min(s.next_ns for s in self._streams.values())
+
+    def advance(self, t_end_ns: int, include_end: bool = True) -> list[Samples]:
+        """Integrate to ``t_end_ns``; return the samples that fell due on the way.
+
+        Samples due at ``t_end_ns`` itself are taken only when ``include_end``.
+        """
+        t_end_ns = int(t_end_ns)
+        if t_end_ns < self._t_ns:
+            raise ValueError(f'cannot advance backwards from {self._t_ns} ns to {t_end_ns} ns')
+        out = []
+        while True:
+            t_next = self.next_sample_ns()
+            if t_next < t_end_ns or (include_end and t_next == t_end_ns):
+                self._integrate_to(t_next)
+                out.append(self.sample())
+            else:
+                break
+        self._integrate_to(t_end_ns)
+        return out
+
+    def skip_to(self, t_ns: int) -> None:
+        """Move time to ``t_ns`` without integrating (the state is held; samples are lost)."""
+        t_ns = int(t_ns)
+        if t_ns <= self._t_ns:
+            return
+        self.counters.skipped_s += (t_ns - self._t_ns) * 1e-9
+        self._t_ns = t_ns
+        for stream in self._streams.values():
+            if stream.next_ns <= t_ns:
+                stream.next_ns = stream.after(t_ns - 1)
+        self._pushes = [p for p in self._pushes if p.end_ns > t_ns]
+
+    def _integrate_to(self, t_end_ns: int) -> None:
+        # Split at push start/end so the torque is constant over each RK4 interval.
+        while self._t_ns < t_end_ns:
+            t = self._t_ns
+            edges = [e for p in self._pushes for e in (p.start_ns, p.end_ns) if t < e < t_end_ns]
+            t_next = min(edges, default=t_end_ns)
+            self._x = model.integrate(self.params, self._x, self.applied_v, (t_next - t) * 1e-9,
+                                      self.physics_step_s, self.disturbance_nm(t))
+            self._t_ns = t_next
+            self._pushes = [p for p in self._pushes if p.end_ns > t_next]
+
+
+class LockstepPlant:
+    """The plant in lockstep: one control period per command.
+
+    Parameters
+    ----------
+    core : PlantCore
+        Its ``t_ns`` is ``t_0``.
+    control_period_s : float
+        δ (s).
+    duration_s : float
+        Simulated time after which :attr:`finished` becomes true (0: never).
+    """
+
+    def __init__(self, core: PlantCore, control_period_s: float, duration_s: float = 0.0):
+        self.core = core
+        self.period_ns = period_ns(1.0 / model.check_positive(control_period_s,
+                                                              'control_period_s'))
+        if not math.isfinite(duration_s) or duration_s < 0:
+            raise ValueError(f'duration_s must be a finite number >= 0, got {duration_s!r}')
+        for name, stream in core._streams.items():
+            if self.period_ns % stream.period_ns and stream.period_ns % self.period_ns:
+                raise ValueError(
+                    f'{name}_rate_hz gives a sample period of {stream.period_ns} ns that does '
+                    f'not divide the control period ({self.period_ns} ns) nor is a multiple '
+                    f'of it; in lockstep choose a rate of n / control_period_s')
+        self.t0_ns = core.t_ns
+        self.end_ns = None if duration_s == 0 else self.t0_ns + int(round(duration_s * 1e9))
+        self.k = 0
+
+    @property
+    def t_k_ns(self) -> int:
+        """Start of the current period, ``t_0 + k δ`` (ns)."""
+        return self.t0_ns + self.k * self.period_ns
+
+    @property
+    def finished(self) -> bool:
+        """True once the simulated time has reached ``duration_s``."""
+        return self.end_ns is not None and self.core.t_ns >= self.end_ns
+
+    def start(self) -> Samples:
+        """The samples of every stream at ``t_0``."""
+        return self.core.sample(STREAMS)
+
+    def step(self, voltage: float) -> list[Samples]:
+        """Hold ``voltage`` over ``[t_k, t_{k+1})``; return the samples in it and at ``t_{k+1}``.
+
+        Raises
+        ------
+        ValueError
+            If the voltage is not finite (counted; time does not advance).
+        """
+        self.core.command(voltage)
+        t_next = self.t_k_ns + self.period_ns
+        out = self.core.advance(t_next, include_end=False)
+        self.k += 1
+        out.append(self.core.sample(STREAMS))
+        return out
+
+
+class RealtimePlant:
+    """The plant following a clock it is given (the wall clock in the node).
+
+    Parameters
+    ----------
+    core : PlantCore
+        Its ``t_ns`` is the clock's time at the start.
+    command_timeout_s : float
+        Watchdog: with no command for this long the motor gets 0 V until the next command
+        (0 disables the watchdog). Before the first command the motor gets 0 V too.
+    max_catch_up_s : float
+        Longest stretch integrated at once; when the clock jumps further (the process was
+        stopped, the machine stalled) the state is held over the rest and the time skipped
+        is counted.
+    duration_s : float
+        Time after which :attr:`finished` becomes true (0: never).
+    """
+
+    def __init__(self, core: PlantCore, command_timeout_s: float = 0.1,
+                 max_catch_up_s: float = 0.5, duration_s: float = 0.0):
+        self.core = core
+        self.command_timeout_s = float(command_timeout_s)
+        if not math.isfinite(self.command_timeout_s) or self.command_timeout_s < 0:
+            raise ValueError(f'command_timeout_s must be a finite number >= 0, got '
+                             f'{command_timeout_s!r}')
+        self.max_catch_up_ns = int(round(model.check_positive(max_catch_up_s,
+                                                              'max_catch_up_s') * 1e9))
+        self.t0_ns = core.t_ns
+        self.end_ns = None if duration_s == 0 else self.t0_ns + int(round(duration_s * 1e9))
+        self.last_command_ns: int | None = None
+        core.forced_zero = True  # no command yet
+
+    @property
+    def watchdog_active(self) -> bool:
+        """True while the motor gets 0 V for want of a recent command."""
+        return self.core.forced_zero
+
+    @property
+    def finished(self) -> bool:
+        """True once ``duration_s`` has passed."""
+        return self.end_ns is not None and self.core.t_ns >= self.end_ns
+
+    def start(self) -> Samples:
+        """The samples of every stream at the start."""
+        return self.core.sample(STREAMS)
+
+    def tick(self, now_ns: int) -> list[Samples]:
+        """Integrate up to ``now_ns`` (the watchdog acting on the way); return the samples."""
+        now_ns = int(now_ns)
+        if now_ns <= self.core.t_ns:
+            return []
+        if now_ns - self.core.t_ns > self.max_catch_up_ns:
+            self.core.skip_to(now_ns - self.max_catch_up_ns)
+        out = []
+        deadline = self._watchdog_deadline()
+        if deadline is not None and deadline <= now_ns:
+            out += self.core.advance(max(deadline, self.core.t_ns))
+            self.core.forced_zero = True
+            self.core.counters.watchdog_trips += 1
+        out += self.core.advance(now_ns)
+        return out
+
+    def command(self, voltage: float, now_ns: int) -> list[Samples]:
+        """Integrate to ``now_ns`` with the old voltage, then hold ``voltage``.
+
+        Returns the samples that fell due. A non-finite voltage is counted and ignored (the
+        old voltage stays); it does not feed the watchdog.
+        """
+        out = self.tick(now_ns)
+        try:
+            self.core.command(voltage)
+        except ValueError:
+            return out
+        self.last_command_ns = max(int(now_ns), self.core.t_ns)
+        self.core.forced_zero = False
+        return out
+
+    def push(self, torque_nm: float, start_ns: int | None, now_ns: int) -> list[Samples]:
+        """Integrate to ``now_ns``, then schedule a push from ``start_ns`` or now.
+
+        Raises
+        ------
+        ValueError
+            If the torque is not finite (counted, not applied).
+        """
+        out = self.tick(now_ns)
+        self.core.push(torque_nm, start_ns)
+        return out
+
+    def _watchdog_deadline(self) -> int | None:
+        if self.command_timeout_s == 0 or self.last_command_ns is None or self.core.forced_zero:
+            return None
+        return self.last_command_ns + int(round(self.command_timeout_s * 1e9))

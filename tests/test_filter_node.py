@@ -1,0 +1,258 @@
+"""The complementary filter node as a real process (``ros2 run rwbike_imu complementary_filter``).
+
+A probe in the test process publishes synthetic ``imu/data_raw`` samples (stamps chosen by
+the test: the filter runs on message stamps, not on any clock) and reads ``imu/data`` and
+``/diagnostics``.
+"""
+
+import math
+import signal
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64
+
+from rwbike_msgs_py import contract, convert
+
+G = 9.81
+T0_NS = 1_000_000_000
+DT_NS = 5_000_000
+
+
+class RawImu:
+    """The probe's side: publishes raw samples, collects the filter's output and diagnostics."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        node = probe.node
+        self.pub = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
+        self.out: list[Imu] = []
+        self.sub = node.create_subscription(Imu, contract.IMU_TOPIC, self.out.append,
+                                            contract.STREAM_QOS)
+        self.diag: dict = {}
+        node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
+                                 contract.DIAGNOSTICS_QOS)
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.startswith(contract.FILTER_NODE):
+                self.diag.clear()
+                self.diag.update(convert.diagnostic_values(status))
+                self.diag['message'] = status.message
+
+    def wait_for_filter(self):
+        self.probe.spin_until(lambda: self.pub.get_subscription_count() >= 1
+                              and self.sub.get_publisher_count() >= 1
+                              and self.diag, timeout=20, what='the filter node')
+
+    def send(self, stamp_ns, accel, gyro, frame=contract.IMU_FRAME):
+        self.pub.publish(convert.raw_imu(accel, gyro, stamp_ns, frame))
+
+    def send_static(self, tilt, n, bias=0.0, noise=0.0, t0=T0_NS, seed=0):
+        """``n`` samples of an IMU at rest at ``tilt``, 200 Hz stamps from ``t0``."""
+        rng = np.random.default_rng(seed)
+        expected = len(self.out) + n
+        for i in range(n):
+            accel = np.array([0.0, G * math.sin(tilt), G * math.cos(tilt)])
+            gyro = np.array([bias, 0.0, 0.0])
+            self.send(t0 + i * DT_NS, accel + rng.normal(0, noise, 3),
+                      gyro + rng.normal(0, noise / 6, 3))
+            if i % 5 == 4:  # let the filter keep up (the stream has depth 10)
+                self.probe.spin_until(lambda i=i: len(self.out) >= expected - n + i - 4,
+                                      timeout=10, what='filter output')
+        self.probe.spin_until(lambda: len(self.out) >= expected, timeout=10,
+                              what=f'{n} filtered samples')
+        return t0 + n * DT_NS
+
+
+def roll_of(msg):
+    return convert.imu_roll(msg)[0]
+
+
+def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node):
+    raw = RawImu(ros_node)
+    processes.start('rwbike_imu', 'complementary_filter',
+                    params={'calibration_duration_s': 0.5, 'time_constant_s': 0.5,
+                            'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    tilt = math.radians(3.0)
+    raw.send_static(tilt, 400, bias=0.02, noise=0.03, seed=1)
+
+    stamps = [convert.stamp_to_ns(m.header.stamp) for m in raw.out]
+    assert stamps == [T0_NS + i * DT_NS for i in range(400)]  # stamps copied, none lost
+    assert all(m.header.frame_id == contract.IMU_FRAME for m in raw.out)
+    variances = [m.orientation_covariance[0] for m in raw.out]
+    assert variances[0] == 1.0 and variances[50] == 1.0  # calibrating: not yet valid
+    assert variances[-1] == pytest.approx(1e-4)
+    late = raw.out[200:]
+    assert np.mean([roll_of(m) for m in late]) == pytest.approx(tilt, abs=math.radians(0.1))
+    rates = [convert.imu_roll(m)[1] for m in late]
+    assert abs(np.mean(rates)) < 0.002  # the 0.02 rad/s bias is gone
+    raw.probe.spin_until(lambda: raw.diag.get('calibration') == 'done'
+                         and raw.diag.get('accepted') == '400', timeout=10,
+                         what='the calibration in /diagnostics')
+    assert float(raw.diag['gyro_bias_x_rad_s']) == pytest.approx(0.02, abs=0.002)
+    assert raw.diag['rejected'] == '0'
+
+
+def test_without_calibration_the_first_sample_passes_straight_through(processes, ros_node):
+    raw = RawImu(ros_node)
+    processes.start('rwbike_imu', 'complementary_filter',
+                    params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    tilt = math.radians(2.0)
+    raw.send(T0_NS, [0.0, G * math.sin(tilt), G * math.cos(tilt)], [0.05, 0.0, 0.0])
+    ros_node.spin_until(lambda: raw.out, timeout=10, what='the first output')
+    roll, rate = convert.imu_roll(raw.out[0])
+    assert roll == pytest.approx(tilt, abs=1e-9) and rate == pytest.approx(0.05)
+    assert convert.stamp_to_ns(raw.out[0].header.stamp) == T0_NS
+    assert raw.out[0].orientation_covariance[0] == pytest.approx(1e-4)
+
+
+def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, ros_node):
+    raw = RawImu(ros_node)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    t = raw.send_static(0.1, 10)
+    raw.send(t, [math.nan, 0.0, G], [0.0, 0.0, 0.0])                  # not finite
+    raw.send(t + DT_NS, [0.0, 0.0, G], [0.0, 0.0, 0.0], frame='camera')  # wrong frame
+    raw.send(t - 3 * DT_NS, [0.0, 0.0, G], [0.0, 0.0, 0.0])            # backward stamp
+    raw.send(t + 2 * DT_NS, [0.0, 1e9, G], [0.0, 0.0, 0.0])            # absurd
+    raw.send(t + 3 * DT_NS, [0.0, G * math.sin(0.1), G * math.cos(0.1)], [0.0, 0.0, 0.0])
+    ros_node.spin_until(lambda: len(raw.out) == 11, timeout=10, what='the good sample')
+    assert convert.stamp_to_ns(raw.out[-1].header.stamp) == t + 3 * DT_NS
+    ros_node.spin_until(lambda: raw.diag.get('rejected') == '4', timeout=10,
+                        what='four refusals in /diagnostics')
+    d = raw.diag
+    assert (d['rejected_non_finite'], d['rejected_wrong_frame'],
+            d['rejected_stamp_not_increasing'], d['rejected_out_of_range']) == ('1',) * 4
+    assert d['accepted'] == '11'
+    ros_node.spin_for(0.3)
+    assert len(raw.out) == 11 and proc.poll() is None
+    assert 'sample refused' in processes.log_of(proc)
+
+
+def _set(probe, client, name, value):
+    future = client.set_parameters([Parameter(name, value=value)])
+    probe.spin_until(future.done, timeout=10, what=f'setting {name}')
+    return future.result().results[0]
+
+
+def test_parameters_are_validated_and_change_the_filter_at_run_time(processes, ros_node):
+    raw = RawImu(ros_node)
+    processes.start('rwbike_imu', 'complementary_filter',
+                    params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1,
+                            'estimate_bias': False})
+    raw.wait_for_filter()
+    client = AsyncParameterClient(ros_node.node, contract.FILTER_NODE)
+    assert client.wait_for_services(timeout_sec=20)
+
+    refusals = [
+        ('time_constant_s', -1.0, 'time_constant_s'),
+        ('time_constant_s', 0.0, 'time_constant_s: 0.0 is outside (0, 100]'),
+        ('time_constant_s', math.inf, 'time_constant_s'),
+        ('calibration_duration_s', 100.0, 'calibration_duration_s'),
+        ('diagnostics_period_s', 0.5, 'read-only'),
+        ('adaptive_gain', 1.0, 'type'),
+    ]
+    for name, value, reason in refusals:
+        result = _set(ros_node, client, name, value)
+        assert not result.successful, (name, value)
+        assert reason in result.reason, (name, value, result.reason)
+    # A rule across settings: the prior bias must lie within the gyro's range.
+    assert _set(ros_node, client, 'max_gyro_rad_s', 0.1).successful
+    result = _set(ros_node, client, 'initial_gyro_bias_rad_s', 0.5)
+    assert not result.successful and 'initial_gyro_bias_rad_s' in result.reason
+
+    # Accepted changes act on the next sample: a new prior bias, another frame.
+    t = raw.send_static(0.0, 3, bias=0.05)
+    assert convert.imu_roll(raw.out[-1])[1] == pytest.approx(0.05)
+    assert _set(ros_node, client, 'initial_gyro_bias_rad_s', 0.05).successful
+    assert _set(ros_node, client, 'expected_frame_id', 'imu_top').successful
+    raw.send(t, [0.0, 0.0, G], [0.05, 0.0, 0.0], frame='imu_top')
+    ros_node.spin_until(lambda: len(raw.out) == 4, timeout=10, what='output in the new frame')
+    assert raw.out[-1].header.frame_id == 'imu_top'
+    assert convert.imu_roll(raw.out[-1])[1] == pytest.approx(0.0)
+    # A smaller time constant follows the accelerometer faster.
+    assert _set(ros_node, client, 'time_constant_s', 0.05).successful
+    raw.send(t + DT_NS, [0.0, G * math.sin(0.2), G * math.cos(0.2)], [0.05, 0.0, 0.0],
+             frame='imu_top')
+    ros_node.spin_until(lambda: len(raw.out) == 5, timeout=10, what='output after the change')
+    before, k = roll_of(raw.out[-2]), 0.005 / (0.05 + 0.005)  # weight dt / (tau + dt)
+    assert roll_of(raw.out[-1]) == pytest.approx(before + k * (0.2 - before), rel=1e-9)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_signals_end_the_filter_cleanly(processes, ros_node, sig):
+    raw = RawImu(ros_node)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    raw.send_static(0.05, 20)
+    assert processes.stop(proc, sig) == 0
+    log = processes.log_of(proc)
+    assert 'Traceback' not in log, log
+
+
+def test_bad_start_up_parameter_ends_with_a_clear_message(processes):
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'time_constant_s': -2.0})
+    assert proc.wait(timeout=20) == 2
+    log = processes.log_of(proc)
+    assert 'time_constant_s refused at start-up' in log and 'Traceback' not in log, log
+
+
+def test_filter_tracks_the_simulated_plant_in_lockstep(processes, ros_node):
+    """Plant (lockstep, sensor noise and gyro bias) → filter (sim time) → probe controller.
+
+    The probe balances the bike with the paper's LQR on the *filtered* tilt and tilt rate
+    (wheel state from the truth), answering each period only once it holds the filter's
+    output stamped t_k, as the controller does.
+    """
+    k_lqr = np.array([-435.5, -92.50, -0.0095, -1.1245])
+    node = ros_node.node
+    truth, est, answered = {}, {}, set()
+    pub = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
+
+    def answer():
+        for stamp in sorted(set(truth) & set(est) - answered):
+            answered.add(stamp)
+            x = truth[stamp].copy()
+            x[0], x[1] = est[stamp]
+            pub.publish(convert.voltage_msg(float(np.clip(-k_lqr @ x, -12.0, 12.0))))
+
+    def on_truth(msg):
+        truth[convert.stamp_to_ns(msg.header.stamp)] = convert.joint_state_to_state(msg)
+        answer()
+
+    def on_est(msg):
+        est[convert.stamp_to_ns(msg.header.stamp)] = convert.imu_roll(msg)
+        answer()
+
+    node.create_subscription(JointState, contract.TRUE_STATE_TOPIC, on_truth,
+                             contract.STREAM_QOS)
+    node.create_subscription(JointState, contract.WHEEL_TOPIC, lambda _: None,
+                             contract.STREAM_QOS)
+    node.create_subscription(Imu, contract.IMU_TOPIC, on_est, contract.STREAM_QOS)
+    processes.start('rwbike_imu', 'complementary_filter', params={'use_sim_time': True})
+    plant = processes.start('rwbike_plant', 'sim', params={
+        'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
+    ros_node.spin_until(lambda: plant.poll() is not None, timeout=60,
+                        what='the lockstep run to end')
+    assert plant.returncode == 0, processes.dump_logs()
+
+    boundaries = [T0_NS + k * 10_000_000 for k in range(201)]
+    assert sorted(truth) == boundaries and set(boundaries) <= set(est)
+    err = np.array([est[s][0] - truth[s][0] for s in boundaries])
+    # The accelerometer sees the bike's tilt acceleration too: at t_0, when the filter
+    # initialises from it, f_y = g sin θ − r θ̈ reads about 0.85° for the true 2°; that error
+    # then decays with the time constant, while the gyro bias (0.01 rad/s) is learnt.
+    assert abs(err[0] - math.radians(0.85 - 2.0)) < math.radians(0.6)
+    assert np.max(np.abs(err)) < math.radians(2.0)
+    assert np.mean(np.abs(err[100:])) < math.radians(0.3)
+    assert abs(truth[boundaries[-1]][0]) < math.radians(0.5)  # balanced on the estimate
