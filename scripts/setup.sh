@@ -23,6 +23,7 @@ echo "setup: installing the pinned requirements"
 .venv/bin/python -m pip install --disable-pip-version-check -q -r "$req" 2> >(grep -v "^WARNING: Location" >&2)
 # The environment hook that makes `source install/setup.bash` enough: it puts this venv's
 # interpreter and the `rwbike` command on PATH.
+mkdir -p src/rwbike_bringup/hook
 cat > src/rwbike_bringup/hook/rwbike_env.dsv <<DSV
 prepend-non-duplicate;PATH;$top/.venv/bin
 prepend-non-duplicate;PATH;lib/rwbike_bringup
