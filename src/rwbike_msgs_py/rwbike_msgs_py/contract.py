@@ -39,10 +39,14 @@ FILTER_NODE = 'imu_filter'
 CONTROLLER_NODE = 'controller'
 
 #: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
-#: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable.
+#: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable. The depth is
+#: the slack a reader has: a reliable keep-last writer drops a sample not yet acknowledged
+#: once ``depth`` newer ones are written. An observer (a recorder, a test) descheduled for a
+#: moment on a loaded machine can fall that far behind a lockstep run at 5x real time (with
+#: depth 10 a system test lost one state/true sample); 100 samples cost nothing.
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

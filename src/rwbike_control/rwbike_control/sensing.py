@@ -1,0 +1,285 @@
+"""What the controller measures: sample checks, the state, and the lockstep tick rule (no ROS).
+
+The controller node hands every incoming sample to :class:`StateAssembler`, which keeps the
+newest accepted sample of each source and refuses (and counts) the ones it must not use: a
+value that is not finite or not readable, an IMU message in the wrong frame, a stamp older
+than the last accepted one. :class:`TickScheduler` implements the controller's half of the
+lockstep protocol of ``docs/architecture.md``: a tick at ``t_k`` is *pending* until every
+source the sensing needs holds a sample stamped ``≥ t_k``; the arrival of the missing sample
+completes it, and a tick pending for longer than the stale timeout (wall clock) is computed
+with what is there and marked stale. Without lockstep (realtime), a tick runs at once on the
+newest samples and is stale when they are older than the timeout.
+
+Times: sample stamps and ticks are integer nanoseconds (compared exactly); wall-clock
+arguments are float seconds from a monotonic clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Values of the ``sensing`` parameter.
+SENSING_MODES = ('imu', 'ideal')
+
+#: Sample sources and what each carries.
+IMU = 'imu'                # filtered tilt and tilt rate (imu/data)
+WHEEL = 'wheel'            # wheel angle and wheel speed (wheel/joint_states)
+TRUE_STATE = 'true_state'  # the full state from the simulated plant (state/true)
+SOURCES = (IMU, WHEEL, TRUE_STATE)
+_WIDTH = {IMU: 2, WHEEL: 2, TRUE_STATE: 4}
+
+#: The sources each sensing mode needs.
+REQUIRED_SOURCES = {'imu': (IMU, WHEEL), 'ideal': (TRUE_STATE,)}
+
+#: Why a sample is refused (the keys of :attr:`StateAssembler.rejected`).
+INVALID = 'invalid'      # not finite, or not readable (missing joint, no orientation, ...)
+FRAME = 'frame'          # header.frame_id is not the expected frame
+OLD_STAMP = 'old_stamp'  # stamped before the last accepted sample of the same source
+REJECTION_REASONS = (INVALID, FRAME, OLD_STAMP)
+
+
+def check_sensing(sensing: str) -> str:
+    """Return ``sensing`` if it is one of :data:`SENSING_MODES`; ValueError otherwise."""
+    if sensing not in SENSING_MODES:
+        raise ValueError(f'unknown sensing {sensing!r}; allowed: {list(SENSING_MODES)}')
+    return sensing
+
+
+@dataclass(frozen=True)
+class Sample:
+    """An accepted sample: its values and its stamp (integer ns)."""
+
+    values: tuple
+    stamp_ns: int
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A refused sample: which source, why (one of :data:`REJECTION_REASONS`), and detail."""
+
+    source: str
+    reason: str
+    message: str
+
+
+class StateAssembler:
+    """The newest accepted sample of each source, and the counts of refused ones.
+
+    Parameters
+    ----------
+    sensing : {'imu', 'ideal'}
+        Which sources make up the state: the filtered IMU (tilt, tilt rate) with the wheel
+        encoder (wheel angle, wheel speed), or the plant's true state.
+    imu_frame : str or None
+        The ``frame_id`` IMU samples must carry; ``None`` accepts any.
+    """
+
+    def __init__(self, sensing: str = 'imu', imu_frame: str | None = None):
+        self.sensing = check_sensing(sensing)
+        self.imu_frame = imu_frame
+        self.latest: dict[str, Sample] = {}
+        #: Refused samples per reason, since start.
+        self.rejected: dict[str, int] = dict.fromkeys(REJECTION_REASONS, 0)
+        #: The most recent refusal, for diagnostics.
+        self.last_rejection: Rejection | None = None
+
+    @property
+    def required(self) -> tuple[str, ...]:
+        """The sources the current sensing mode needs."""
+        return REQUIRED_SOURCES[self.sensing]
+
+    def offer(self, source: str, stamp_ns: int, read: Callable[[], Iterable[float]],
+              frame_id: str | None = None) -> Rejection | None:
+        """Check a sample and keep it if it may be used.
+
+        Parameters
+        ----------
+        source : {'imu', 'wheel', 'true_state'}
+            Where the sample comes from.
+        stamp_ns : int
+            Its header stamp (ns).
+        read : callable
+            Returns the sample's numbers (tilt, tilt rate for 'imu'; wheel angle, speed for
+            'wheel'; the four states for 'true_state'); may raise ``ValueError`` when the
+            message cannot be read. Called only after the frame check.
+        frame_id : str, optional
+            Its header frame (checked for 'imu' only).
+
+        Returns
+        -------
+        Rejection or None
+            ``None`` when the sample was accepted; otherwise why it was refused (it is then
+            counted in :attr:`rejected` and nothing else changes).
+        """
+        if source not in _WIDTH:
+            raise ValueError(f'unknown source {source!r}; allowed: {list(SOURCES)}')
+        if source == IMU and self.imu_frame is not None and frame_id != self.imu_frame:
+            return self._refuse(source, FRAME, f'{source} sample in frame {frame_id!r}, '
+                                               f'expected {self.imu_frame!r}')
+        try:
+            values = tuple(float(v) for v in read())
+        except (ValueError, TypeError) as exc:
+            return self._refuse(source, INVALID, f'{source} sample not usable: {exc}')
+        if len(values) != _WIDTH[source]:
+            return self._refuse(source, INVALID, f'{source} sample has {len(values)} values, '
+                                                 f'expected {_WIDTH[source]}')
+        if not all(math.isfinite(v) for v in values):
+            return self._refuse(source, INVALID, f'{source} sample is not finite: '
+                                                 f'{list(values)}')
+        previous = self.latest.get(source)
+        if previous is not None and stamp_ns < previous.stamp_ns:
+            return self._refuse(source, OLD_STAMP,
+                                f'{source} sample stamped {stamp_ns} ns, older than the last '
+                                f'accepted one ({previous.stamp_ns} ns)')
+        self.latest[source] = Sample(values, int(stamp_ns))
+        return None
+
+    def _refuse(self, source: str, reason: str, message: str) -> Rejection:
+        rejection = Rejection(source, reason, message)
+        self.rejected[reason] += 1
+        self.last_rejection = rejection
+        return rejection
+
+    def has_all(self, since_ns: int | None = None) -> bool:
+        """Whether every required source has a sample (stamped ``≥ since_ns`` if given)."""
+        for source in self.required:
+            sample = self.latest.get(source)
+            if sample is None or (since_ns is not None and sample.stamp_ns < since_ns):
+                return False
+        return True
+
+    def oldest_stamp_ns(self) -> int | None:
+        """The oldest stamp among the required sources' samples; ``None`` if one is missing."""
+        if not self.has_all():
+            return None
+        return min(self.latest[s].stamp_ns for s in self.required)
+
+    def state(self) -> np.ndarray | None:
+        """The state ``[tilt, tilt_rate, wheel_angle, wheel_speed]`` from the newest samples.
+
+        ``None`` while a required source has no sample yet.
+        """
+        if not self.has_all():
+            return None
+        if self.sensing == 'ideal':
+            return np.array(self.latest[TRUE_STATE].values, dtype=float)
+        tilt, tilt_rate = self.latest[IMU].values
+        wheel_angle, wheel_speed = self.latest[WHEEL].values
+        return np.array([tilt, tilt_rate, wheel_angle, wheel_speed], dtype=float)
+
+    def forget_samples(self) -> None:
+        """Drop the held samples (time went backwards: a new run); counts are kept."""
+        self.latest.clear()
+
+
+@dataclass(frozen=True)
+class Tick:
+    """A control tick ready to be computed.
+
+    Attributes
+    ----------
+    t_ns : int
+        The tick's time ``t_k`` on the node clock (ns).
+    state : numpy.ndarray or None
+        The state to control from; ``None`` if a required source never sent a sample.
+    stale : bool
+        ``True`` when the state is not from samples stamped at (lockstep) or recently
+        before (realtime) ``t_k``: the pending tick timed out, or the samples are older than
+        the stale timeout.
+    input_age_s : float
+        ``t_k`` minus the oldest stamp used (s); ``inf`` without a state.
+    """
+
+    t_ns: int
+    state: np.ndarray | None = field(compare=False)
+    stale: bool
+    input_age_s: float
+
+
+class TickScheduler:
+    """When a control tick may be computed.
+
+    Parameters
+    ----------
+    assembler : StateAssembler
+        Where the samples are.
+    lockstep : bool
+        ``True``: the pending-tick rule (wait for samples stamped ``≥ t_k``). ``False``:
+        compute at once from the newest samples.
+    stale_timeout_s : float
+        Lockstep: how long (wall clock) a tick may stay pending. Realtime: how old (node
+        clock) the samples may be before the tick is marked stale. > 0.
+    """
+
+    def __init__(self, assembler: StateAssembler, lockstep: bool, stale_timeout_s: float):
+        if not (isinstance(stale_timeout_s, (int, float)) and math.isfinite(stale_timeout_s)
+                and stale_timeout_s > 0):
+            raise ValueError(f'stale_timeout_s must be a finite number > 0, '
+                             f'got {stale_timeout_s!r}')
+        self.assembler = assembler
+        self.lockstep = bool(lockstep)
+        self.stale_timeout_s = float(stale_timeout_s)
+        self._pending_ns: int | None = None
+        self._pending_since_s = 0.0
+        self._last_tick_ns: int | None = None
+        #: Ticks computed after a timeout (lockstep) or from old samples (realtime).
+        self.stale_ticks = 0
+        #: Times the clock went backwards (each resets the held samples).
+        self.time_jumps_back = 0
+
+    @property
+    def pending(self) -> bool:
+        """Whether a tick is waiting for its samples."""
+        return self._pending_ns is not None
+
+    def on_tick(self, t_ns: int, wall_s: float) -> list[Tick]:
+        """The control timer fired at ``t_ns``: the ticks to compute now, in order.
+
+        Usually one (realtime, or lockstep with the samples already there) or none (the
+        tick is now pending). If a previous tick was still pending, it is computed first
+        with what is there (stale), so every tick gets exactly one command.
+        """
+        ready: list[Tick] = []
+        if self._last_tick_ns is not None and t_ns < self._last_tick_ns:
+            # A new run restarted the clock: samples of the old run must not be used.
+            self.time_jumps_back += 1
+            self._pending_ns = None
+            self.assembler.forget_samples()
+        elif self._pending_ns is not None:
+            ready.append(self._complete(stale=True))
+        self._last_tick_ns = int(t_ns)
+        if self.lockstep and not self.assembler.has_all(since_ns=t_ns):
+            self._pending_ns = int(t_ns)
+            self._pending_since_s = float(wall_s)
+            return ready
+        self._pending_ns = int(t_ns)
+        ready.append(self._complete(stale=None))
+        return ready
+
+    def on_sample(self) -> list[Tick]:
+        """A sample was accepted: the pending tick if it is now complete."""
+        if self._pending_ns is not None and self.assembler.has_all(since_ns=self._pending_ns):
+            return [self._complete(stale=False)]
+        return []
+
+    def on_wall_time(self, wall_s: float) -> list[Tick]:
+        """Periodic check: the pending tick if it has waited longer than the timeout."""
+        if self._pending_ns is not None and wall_s - self._pending_since_s > self.stale_timeout_s:
+            return [self._complete(stale=True)]
+        return []
+
+    def _complete(self, stale: bool | None) -> Tick:
+        t_ns, self._pending_ns = self._pending_ns, None
+        state = self.assembler.state()
+        oldest = self.assembler.oldest_stamp_ns()
+        age_s = math.inf if oldest is None else (t_ns - oldest) * 1e-9
+        if stale is None:  # decided by the age of the samples (realtime, or already there)
+            stale = age_s > self.stale_timeout_s
+        stale = bool(stale or state is None)
+        if stale:
+            self.stale_ticks += 1
+        return Tick(t_ns=t_ns, state=state, stale=stale, input_age_s=age_s)

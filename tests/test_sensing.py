@@ -1,0 +1,196 @@
+"""The controller's sensing core: sample checks, the state, the lockstep tick rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from rwbike_control.sensing import (
+    FRAME,
+    IMU,
+    INVALID,
+    OLD_STAMP,
+    TRUE_STATE,
+    WHEEL,
+    StateAssembler,
+    TickScheduler,
+    check_sensing,
+)
+
+FRAME_ID = 'imu_link'
+MS = 1_000_000
+
+
+def assembler(sensing='ideal'):
+    return StateAssembler(sensing, imu_frame=FRAME_ID)
+
+
+def test_imu_sensing_assembles_the_state_from_imu_and_encoder():
+    a = assembler('imu')
+    assert a.state() is None
+    assert a.offer(IMU, 10, lambda: (0.1, 0.2), FRAME_ID) is None
+    assert a.state() is None  # the wheel is still missing
+    assert a.offer(WHEEL, 12, lambda: (3.0, 4.0)) is None
+    np.testing.assert_array_equal(a.state(), [0.1, 0.2, 3.0, 4.0])
+    assert a.oldest_stamp_ns() == 10
+
+
+@pytest.mark.parametrize('source,values,frame,reason', [
+    (IMU, (math.nan, 0.0), FRAME_ID, INVALID),
+    (IMU, (0.0, math.inf), FRAME_ID, INVALID),
+    (IMU, (0.0, 0.0), 'camera_link', FRAME),
+    (IMU, (0.0,), FRAME_ID, INVALID),
+    (WHEEL, (0.0, -math.inf), None, INVALID),
+    (TRUE_STATE, (0.0, 0.0, math.nan, 0.0), None, INVALID),
+])
+def test_bad_samples_are_refused_and_counted(source, values, frame, reason):
+    a = assembler('imu' if source != TRUE_STATE else 'ideal')
+    rejection = a.offer(source, 5, lambda: values, frame)
+    assert rejection is not None and rejection.reason == reason
+    assert a.rejected[reason] == 1 and sum(a.rejected.values()) == 1
+    assert a.latest == {} and a.last_rejection is rejection
+
+
+def test_unreadable_message_is_refused_with_its_reason():
+    def read():
+        raise ValueError("joint state must name ['tilt_joint', 'reaction_wheel_joint']")
+    rejection = assembler().offer(TRUE_STATE, 5, read)
+    assert rejection.reason == INVALID and 'tilt_joint' in rejection.message
+
+
+def test_a_stamp_older_than_the_last_accepted_one_is_refused():
+    a = assembler()
+    x = (0.01, 0.0, 0.0, 0.0)
+    assert a.offer(TRUE_STATE, 100, lambda: x) is None
+    assert a.offer(TRUE_STATE, 100, lambda: x) is None  # the same stamp again is allowed
+    rejection = a.offer(TRUE_STATE, 99, lambda: (9.0, 9.0, 9.0, 9.0))
+    assert rejection.reason == OLD_STAMP and '99' in rejection.message
+    np.testing.assert_array_equal(a.state(), x)
+
+
+def test_unknown_sensing_and_source_are_refused():
+    with pytest.raises(ValueError, match="unknown sensing 'lidar'.*imu.*ideal"):
+        check_sensing('lidar')
+    with pytest.raises(ValueError, match="unknown source 'gps'"):
+        assembler().offer('gps', 0, lambda: (0.0,))
+
+
+@given(st.lists(st.tuples(st.integers(0, 1000), st.floats(allow_nan=True,
+                                                          allow_infinity=True)), max_size=40))
+def test_property_the_state_is_always_finite_and_stamps_never_go_back(samples):
+    a = assembler()
+    accepted_stamps = []
+    for stamp, value in samples:
+        if a.offer(TRUE_STATE, stamp, lambda v=value: (v, 0.0, 0.0, 0.0)) is None:
+            accepted_stamps.append(stamp)
+        state = a.state()
+        assert state is None or np.all(np.isfinite(state))
+    assert accepted_stamps == sorted(accepted_stamps)
+    assert len(accepted_stamps) + sum(a.rejected.values()) == len(samples)
+
+
+# --- the tick rule ----------------------------------------------------------------------------
+
+def test_lockstep_tick_is_pending_until_its_samples_arrive():
+    a = assembler('imu')
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
+    a.offer(IMU, 0, lambda: (0.1, 0.0), FRAME_ID)
+    a.offer(WHEEL, 0, lambda: (0.0, 0.0))
+    assert s.on_tick(10 * MS, wall_s=0.0) == [] and s.pending
+    a.offer(IMU, 10 * MS, lambda: (0.2, 0.0), FRAME_ID)
+    assert s.on_sample() == []  # the wheel sample stamped t_k is still missing
+    a.offer(WHEEL, 10 * MS, lambda: (1.0, 2.0))
+    tick, = s.on_sample()
+    assert tick.t_ns == 10 * MS and not tick.stale and tick.input_age_s == 0.0
+    np.testing.assert_array_equal(tick.state, [0.2, 0.0, 1.0, 2.0])
+    assert not s.pending and s.on_sample() == []  # one command per tick
+
+
+def test_lockstep_tick_with_its_samples_already_there_runs_at_once():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
+    a.offer(TRUE_STATE, 10 * MS, lambda: (0.1, 0.0, 0.0, 0.0))
+    tick, = s.on_tick(10 * MS, wall_s=0.0)
+    assert not tick.stale
+
+
+def test_pending_tick_times_out_on_the_wall_clock_and_is_stale():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
+    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    assert s.on_tick(10 * MS, wall_s=100.0) == []
+    assert s.on_wall_time(100.4) == []
+    tick, = s.on_wall_time(100.6)
+    assert tick.stale and tick.input_age_s == pytest.approx(0.01)
+    np.testing.assert_array_equal(tick.state, [0.1, 0.0, 0.0, 0.0])
+    assert s.stale_ticks == 1
+
+
+def test_without_any_sample_the_timed_out_tick_has_no_state():
+    s = TickScheduler(assembler(), lockstep=True, stale_timeout_s=0.1)
+    s.on_tick(0, wall_s=0.0)
+    tick, = s.on_wall_time(1.0)
+    assert tick.state is None and tick.stale and math.isinf(tick.input_age_s)
+
+
+def test_a_new_tick_first_completes_the_pending_one():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=10.0)
+    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    assert s.on_tick(10 * MS, 0.0) == []
+    ticks = s.on_tick(20 * MS, 0.01)
+    assert [t.t_ns for t in ticks] == [10 * MS] and ticks[0].stale and s.pending
+
+
+def test_time_going_back_forgets_the_old_run():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=10.0)
+    a.offer(TRUE_STATE, 3000 * MS, lambda: (0.3, 0.0, 0.0, 0.0))
+    assert len(s.on_tick(3000 * MS, 0.0)) == 1
+    assert s.on_tick(1000 * MS, 1.0) == []  # a new run from t = 1 s: wait for its samples
+    assert s.time_jumps_back == 1 and a.state() is None
+    assert a.offer(TRUE_STATE, 1000 * MS, lambda: (0.1, 0.0, 0.0, 0.0)) is None
+    tick, = s.on_sample()
+    assert tick.state[0] == 0.1
+
+
+@pytest.mark.parametrize('age_s,stale', [(0.05, False), (0.3, True)])
+def test_realtime_tick_runs_at_once_and_is_stale_when_samples_are_old(age_s, stale):
+    a = assembler()
+    s = TickScheduler(a, lockstep=False, stale_timeout_s=0.2)
+    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    tick, = s.on_tick(int(age_s * 1e9), wall_s=0.0)
+    assert tick.stale is stale and not s.pending
+
+
+@pytest.mark.parametrize('timeout', [0.0, -1.0, math.nan, math.inf])
+def test_stale_timeout_must_be_positive_and_finite(timeout):
+    with pytest.raises(ValueError, match='stale_timeout_s must be a finite number > 0'):
+        TickScheduler(assembler(), lockstep=True, stale_timeout_s=timeout)
+
+
+@given(st.lists(st.sampled_from(['tick', 'sample', 'wait']), max_size=60))
+def test_property_every_tick_is_computed_exactly_once_and_in_order(events):
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
+    t_ns, wall, stamp, ticks, computed = 0, 0.0, 0, [], []
+    for event in events:
+        if event == 'tick':
+            t_ns += 10 * MS
+            ticks.append(t_ns)
+            computed += s.on_tick(t_ns, wall)
+        elif event == 'sample':
+            stamp = t_ns
+            a.offer(TRUE_STATE, stamp, lambda: (0.01, 0.0, 0.0, 0.0))
+            computed += s.on_sample()
+        else:
+            wall += 0.3
+            computed += s.on_wall_time(wall)
+    computed += s.on_wall_time(wall + 1.0)
+    assert [t.t_ns for t in computed] == ticks
+    for tick in computed:  # a tick is stale exactly when it ran without its samples
+        assert tick.stale == (tick.state is None or tick.input_age_s > 0)

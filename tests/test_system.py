@@ -1,0 +1,421 @@
+"""System tests: plant, IMU filter and controller as separate processes (the executables
+``ros2 run`` starts, with the installed params files), observed from the test process.
+
+Lockstep runs are short (a few simulated seconds) and run on sim time, so they are
+deterministic and as fast as the machine allows; nothing here asserts a wall-clock time
+(the real-time factor is a ratio within one run). Runs are started through
+``rwbike_bringup.loop``, the same code a user without ``ros2`` runs.
+
+A lockstep run starts the plant first and waits until the test's subscription is connected
+to it (the plant waits for the controller, so nothing is lost meanwhile), then starts the
+filter and the controller: the test sees every ``state/true`` sample from ``t_0`` on.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from rwbike_bringup.loop import prepare_loop
+from rwbike_control import closed_loop, criteria
+from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_msgs_py import contract, convert
+
+pytestmark = pytest.mark.system
+
+START_TIME_S = 1.0            # the plant's default start_time_s (plant.yaml)
+PERIOD_S = 0.01               # control period of plant.yaml / controller.yaml
+SETTLED_DEG = 0.2             # |tilt| at the end of a run that has settled
+#: How long the test waits (wall clock) for things that normally take a second or two.
+WAIT_S = 30.0
+
+#: Wall-clock time spent in each lockstep run, reported at the end of the session.
+RUN_TIMES: list[tuple[str, float, float]] = []
+
+
+@dataclass
+class Run:
+    """What the test process saw of one run."""
+
+    truth_t_ns: np.ndarray
+    truth: np.ndarray                 # (K, 4)
+    estimates: list = field(default_factory=list)  # (t_ns, state) in arrival order
+    voltages: list = field(default_factory=list)   # volts in arrival order
+    diagnostics: dict = field(default_factory=dict)  # status name -> values (latest)
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    logs: str = ''
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Time since the plant's start (s)."""
+        return (self.truth_t_ns - self.truth_t_ns[0]) * 1e-9
+
+    @property
+    def tilt_deg(self) -> np.ndarray:
+        return np.degrees(self.truth[:, 0])
+
+    def controller_diag(self) -> dict:
+        """The controller's last diagnostics values."""
+        return next(v for k, v in self.diagnostics.items() if 'control loop' in k)
+
+    def plant_diag(self) -> dict:
+        """The plant's last diagnostics values."""
+        return next(v for k, v in self.diagnostics.items() if 'simulated plant' in k)
+
+
+class Observer:
+    """Subscriptions of the test process on the loop's topics."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        node = probe.node
+        self.truth: list = []
+        self.truth_wall: list = []
+        self.estimates: list = []
+        self.voltages: list = []
+        self.diagnostics: dict = {}
+        self.matched = {}  # topic -> publishers connected to the test's subscription
+        deep = copy.copy(contract.STREAM_QOS)
+        deep.depth = 1000  # the test must not lose a sample when it falls behind
+
+        def watch(topic):
+            self.matched[topic] = 0
+
+            def on_matched(info):
+                self.matched[topic] = info.current_count
+            return SubscriptionEventCallbacks(matched=on_matched)
+
+        self.subscriptions = [
+            node.create_subscription(JointState, contract.TRUE_STATE_TOPIC, self._on_truth,
+                                     deep, event_callbacks=watch(contract.TRUE_STATE_TOPIC)),
+            node.create_subscription(JointState, contract.ESTIMATE_TOPIC, self._on_estimate,
+                                     deep, event_callbacks=watch(contract.ESTIMATE_TOPIC)),
+            node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
+                                     lambda m: self.voltages.append(m.data), deep,
+                                     event_callbacks=watch(contract.VOLTAGE_TOPIC)),
+            node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                     self._on_diag, contract.DIAGNOSTICS_QOS),
+        ]
+
+    def close(self):
+        """Stop listening (a later run in the same test must not add to this one)."""
+        for sub in self.subscriptions:
+            self.probe.node.destroy_subscription(sub)
+
+    def _on_truth(self, msg):
+        self.truth.append((convert.stamp_to_ns(msg.header.stamp),
+                           convert.joint_state_to_state(msg)))
+        self.truth_wall.append(time.monotonic())
+
+    def _on_estimate(self, msg):
+        self.estimates.append((convert.stamp_to_ns(msg.header.stamp),
+                               convert.joint_state_to_state(msg)))
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            self.diagnostics[status.name] = convert.diagnostic_values(status)
+
+    def t_s(self) -> float:
+        """Simulated time of the newest state/true sample (s), 0 before the first."""
+        return self.truth[-1][0] * 1e-9 if self.truth else 0.0
+
+
+def set_parameter(probe, name: str, value, node: str = contract.CONTROLLER_NODE):
+    """Set one parameter of ``node`` through its parameter service; the SetParametersResult."""
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=WAIT_S), f'{node} parameter services'
+    future = client.set_parameters([Parameter(name, value=value)])
+    probe.spin_until(future.done, timeout=WAIT_S, what=f'setting {name}')
+    return future.result().results[0]
+
+
+def get_parameter(probe, name: str, node: str = contract.CONTROLLER_NODE):
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=WAIT_S)
+    future = client.get_parameters([name])
+    probe.spin_until(future.done, timeout=WAIT_S, what=f'getting {name}')
+    return parameter_value_to_python(future.result().values[0])
+
+
+def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
+                 duration_s: float, *, plant_ready=None, during=None, label: str = '',
+                 **options) -> Run:
+    """One lockstep run to its end, seen completely by the test.
+
+    The start is staged (as ``rwbike_bringup.loop.Loop.start`` explains): the plant (and
+    the filter) first; once the test is connected to the plant, ``plant_ready(observer)``
+    is called (simulated time has not started), the plant is paused, the controller started;
+    once the test is connected to the controller, the plant goes on and starts the run.
+    ``during(observer, loop)`` is called repeatedly while the run goes on.
+    """
+    obs = Observer(probe)
+    loop = prepare_loop('lockstep', sensing, strategy, tilt_deg, duration_s,
+                        log_dir=tmp_path, **options)
+    end_ns = convert.s_to_ns(START_TIME_S + duration_s)
+
+    def over():
+        if during is not None:
+            during(obs, loop)
+        return ((obs.truth and obs.truth[-1][0] >= end_ns)
+                or loop.processes['plant'].poll() is not None)
+
+    t_start = time.monotonic()
+    try:
+        loop.start(*[n for n in loop.commands if n != 'controller'])
+        probe.spin_until(lambda: obs.matched[contract.TRUE_STATE_TOPIC] >= 1,
+                         timeout=WAIT_S, what='the test connected to the plant')
+        if plant_ready is not None:
+            plant_ready(obs)
+        loop.pause('plant')
+        loop.start('controller')
+        probe.spin_until(lambda: obs.matched[contract.ESTIMATE_TOPIC] >= 1
+                         and obs.matched[contract.VOLTAGE_TOPIC] >= 1,
+                         timeout=WAIT_S, what='the test connected to the controller')
+        loop.resume('plant')
+        probe.spin_until(over, timeout=WAIT_S + 10 * duration_s, what='the run')
+        assert loop.wait_plant(timeout_s=WAIT_S) == 0, loop.log_text('plant')
+        probe.spin_for(0.3)  # the last estimates, commands and diagnostics
+    finally:
+        codes = loop.stop()
+        obs.close()
+        logs = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-3000:]}' for n in loop.processes)
+    total_s = time.monotonic() - t_start
+    assert all(c == 0 for c in codes.values()), f'exit codes {codes}\n{logs}'
+    assert obs.truth, f'no state/true received\n{logs}'
+    t_ns = np.array([t for t, _ in obs.truth])
+    run = Run(truth_t_ns=t_ns, truth=np.array([x for _, x in obs.truth]),
+              estimates=obs.estimates, voltages=obs.voltages, diagnostics=obs.diagnostics,
+              sim_s=(t_ns[-1] - t_ns[0]) * 1e-9,
+              wall_s=obs.truth_wall[-1] - obs.truth_wall[0], logs=logs)
+    RUN_TIMES.append((label or f'{strategy}/{sensing}/{tilt_deg:g}deg', run.sim_s, run.wall_s,
+                      total_s))
+    # The whole run: a state/true sample and a tick at every period boundary, from t_0 on.
+    periods = int(round(duration_s / PERIOD_S))
+    grid = convert.s_to_ns(START_TIME_S) + np.arange(periods + 1) * convert.s_to_ns(PERIOD_S)
+    truth_hz = options.get('plant_params', {}).get('truth_rate_hz', 1.0 / PERIOD_S)
+    samples = int(round(duration_s * truth_hz))
+    truth_grid = convert.s_to_ns(START_TIME_S) + np.arange(samples + 1) * convert.s_to_ns(
+        1.0 / truth_hz)
+    for what, seen, grid_ in (('state/true', t_ns, truth_grid),
+                              ('state/estimate', [t for t, _ in obs.estimates], grid)):
+        assert np.array_equal(seen, grid_), (
+            f'{what}: {len(seen)} samples, expected {len(grid_)} from {grid_[0]} ns evenly '
+            f'spaced; missing {sorted(set(grid_.tolist()) - set(np.asarray(seen).tolist()))}, '
+            f'extra {sorted(set(np.asarray(seen).tolist()) - set(grid_.tolist()))}\n{logs}')
+    # Exactly one command per tick: the plant got one per period (its last report, at the
+    # end, comes before the command of the last tick, which the test also sees).
+    assert len(obs.voltages) == len(grid), (len(obs.voltages), len(grid))
+    plant = run.plant_diag()
+    assert plant['phase'] == 'finished' and int(plant['period']) == periods, plant
+    assert int(plant['commands_received']) == periods and plant['commands_rejected'] == '0', \
+        plant
+    assert plant['commands_ignored'] == '0', plant
+    # Every tick had its samples: none was computed after a timeout.
+    diag = run.controller_diag()
+    assert diag['stale_ticks'] == '0' and diag['rejected_total'] == '0', diag
+    return run
+
+
+#: Runs shared by the tests that look at the same scenario (they are the expensive part).
+_RUN_CACHE: dict = {}
+
+
+def cached_run(tmp_path_factory, probe, strategy: str, sensing: str, tilt_deg: float,
+               duration_s: float) -> Run:
+    """The lockstep run of a scenario, made once per session."""
+    key = (strategy, sensing, tilt_deg, duration_s)
+    if key not in _RUN_CACHE:
+        log_dir = tmp_path_factory.mktemp(f'{strategy}-{sensing}-{tilt_deg:g}deg')
+        _RUN_CACHE[key] = run_lockstep(log_dir, probe, strategy, sensing, tilt_deg, duration_s)
+    return _RUN_CACHE[key]
+
+
+@pytest.fixture(scope='session', autouse=True)
+def report_run_times(request):
+    """At the end of the session: how long the lockstep runs took (wall) for their sim time."""
+    yield
+    reporter = request.config.pluginmanager.get_plugin('terminalreporter')
+    capture = request.config.pluginmanager.get_plugin('capturemanager')
+    if not RUN_TIMES or reporter is None or capture is None:
+        return
+    sim = sum(r[1] for r in RUN_TIMES)
+    loop_wall = sum(r[2] for r in RUN_TIMES)
+    total = sum(r[3] for r in RUN_TIMES)
+    with capture.global_and_fixture_disabled():
+        reporter.write_line('')
+        reporter.write_line(f'lockstep runs: {len(RUN_TIMES)}, {sim:.1f} s simulated in '
+                            f'{loop_wall:.1f} s of loop wall time ({sim / loop_wall:.1f}x real '
+                            f'time); {total:.1f} s with start-up and discovery')
+        for label, s, w, t in RUN_TIMES:
+            reporter.write_line(f'  {label}: {s:.2f} s simulated in {w:.2f} s ({s / w:.1f}x), '
+                                f'{t:.1f} s in all')
+
+
+# --- the closed loop settles -----------------------------------------------------------------
+
+SETTLE_CASES = [(s, sensing, tilt) for s in STRATEGIES for sensing in ('ideal', 'imu')
+                for tilt in (1.0, 2.0)] + [(s, 'ideal', 3.0) for s in STRATEGIES]
+
+
+@pytest.mark.parametrize('strategy,sensing,tilt_deg', SETTLE_CASES)
+def test_lockstep_loop_settles(tmp_path_factory, ros_node, strategy, sensing, tilt_deg):
+    duration = 4.0 if tilt_deg >= 3.0 else 3.0
+    run = cached_run(tmp_path_factory, ros_node, strategy, sensing, tilt_deg, duration)
+    tail = np.abs(run.tilt_deg[run.t_s >= duration - 0.5])
+    assert tail.max() < SETTLED_DEG, (
+        f'{strategy}/{sensing} from {tilt_deg}°: |tilt| up to {tail.max():.3f}° in the last '
+        f'0.5 s\n{run.logs}')
+    assert run.controller_diag()[contract.DIAG_KEY_STRATEGY] == strategy
+
+
+# --- the ROS loop equals the offline loop ------------------------------------------------------
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_lockstep_criteria_equal_offline_simulation(tmp_path, ros_node, strategy):
+    # state/true at the physics step (1 kHz), as the offline loop records it.
+    duration = 3.0
+    run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 1.0, duration,
+                       plant_params={'truth_rate_hz': 1000.0}, label=f'criteria {strategy}')
+    offline = closed_loop.simulate(strategy, closed_loop.initial_state(1.0), duration)
+    ros = criteria.evaluate(run.t_s, run.truth[:, 0]).as_dict()
+    ref = offline.criteria().as_dict()
+    for key, value in ros.items():
+        assert value == pytest.approx(ref[key], rel=0.01), (key, value, ref[key])
+    # The trajectories themselves agree: the same model, RK4 step and zero-order hold.
+    np.testing.assert_allclose(run.t_s, offline.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run.truth, offline.x, rtol=0, atol=1e-6)
+
+
+# --- switching while the loop runs --------------------------------------------------------------
+
+def replay(name: str, estimates, start: int, last_voltage: float) -> list[float]:
+    """The commands strategy ``name`` gives from tick ``start`` on, started bumpless there."""
+    strategy = make_strategy(name, StrategyConfig())
+    strategy.reset(estimates[start][1], last_voltage)
+    return [strategy.compute(x).voltage for _, x in estimates[start:]]
+
+
+@pytest.mark.parametrize('before,after', [('lqr', 'nmpc'), ('lqr', 'lmpc'), ('nmpc', 'lqr'),
+                                          ('lmpc', 'nmpc')])
+def test_switching_mid_run_is_bumpless(tmp_path, ros_node, before, after):
+    switched = []
+
+    def during(obs, loop):
+        if switched or obs.t_s() < START_TIME_S + 0.5:
+            return
+        # Freeze simulated time (the plant), let every tick so far reach the test, switch
+        # through the parameter service, go on: the switch is at the next tick.
+        loop.pause('plant')
+        counts = []
+
+        def quiet():  # (the plant may be frozen before the /clock of its last samples)
+            counts.append((len(obs.truth), len(obs.voltages), len(obs.estimates)))
+            return (len(counts) > 10 and len(set(counts[-10:])) == 1
+                    and len(obs.voltages) == len(obs.estimates))
+        ros_node.spin_until(quiet, timeout=WAIT_S, what='the ticks before the pause')
+        t_p = obs.estimates[-1][0]  # the last tick computed before the switch
+        result = set_parameter(ros_node, 'strategy', after)
+        loop.resume('plant')
+        switched.append((result, t_p))
+
+    run = run_lockstep(tmp_path, ros_node, before, 'ideal', 2.0, 2.0, during=during,
+                       label=f'switch {before}->{after}')
+    assert switched and switched[0][0].successful, switched
+    est, volts = run.estimates, run.voltages
+    # Ideal sensing: the state used at t_k is the true state at t_k.
+    np.testing.assert_array_equal(np.array([x for _, x in est]), run.truth)
+    k = [t for t, _ in est].index(switched[0][1]) + 1
+    # Up to the switch: the first strategy's commands, from the start.
+    np.testing.assert_allclose(volts[:k], replay(before, est, 0, 0.0)[:k], rtol=0, atol=1e-9)
+    # From the switch on: exactly what the new strategy commands from the measured state and
+    # the last voltage (bumpless start), and then with its own warm start.
+    np.testing.assert_allclose(volts[k:], replay(after, est, k, volts[k - 1]), rtol=0,
+                               atol=1e-9)
+    assert run.controller_diag()[contract.DIAG_KEY_STRATEGY] == after
+    assert np.abs(run.tilt_deg[-50:]).max() < SETTLED_DEG
+
+
+# --- push, determinism, speed -------------------------------------------------------------------
+
+PUSH_TORQUE_NM = 4.0   # over push_duration_s = 0.1 s: a kick of about 0.14 rad/s
+PUSH_AT_S = 1.5        # after the plant's start
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_push_is_recovered(tmp_path, ros_node, strategy):
+    pub = ros_node.node.create_publisher(type(convert.push_msg(0.0)),
+                                         contract.DISTURBANCE_TOPIC, contract.STREAM_QOS)
+
+    def push(obs):  # before t_0, stamped with the simulated time it must start at
+        ros_node.spin_until(lambda: pub.get_subscription_count() >= 1, timeout=WAIT_S,
+                            what='the plant subscribed to the push topic')
+        pub.publish(convert.push_msg(PUSH_TORQUE_NM, convert.s_to_ns(START_TIME_S + PUSH_AT_S)))
+        ros_node.spin_for(0.2)
+
+    run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 0.0, 4.0, plant_ready=push,
+                       label=f'push {strategy}')
+    tilt = np.abs(run.tilt_deg)
+    assert tilt[run.t_s < PUSH_AT_S].max() == 0.0
+    peak = tilt[run.t_s >= PUSH_AT_S].max()
+    assert peak > 0.5, f'the push did not move the bike (peak {peak:.3f}°)'
+    assert tilt[run.t_s >= 3.5].max() < SETTLED_DEG, (peak, tilt[run.t_s >= 3.5].max())
+
+
+def test_two_lockstep_runs_are_identical(tmp_path, tmp_path_factory, ros_node):
+    # IMU sensing: the sensor noise (seeded), the filter and the NMPC's warm starts all
+    # take part.
+    runs = [cached_run(tmp_path_factory, ros_node, 'nmpc', 'imu', 2.0, 3.0),
+            run_lockstep(tmp_path, ros_node, 'nmpc', 'imu', 2.0, 3.0, label='nmpc/imu/2deg again')]
+    np.testing.assert_array_equal(runs[0].truth_t_ns, runs[1].truth_t_ns)
+    np.testing.assert_array_equal(runs[0].truth, runs[1].truth)
+    np.testing.assert_array_equal(runs[0].voltages, runs[1].voltages)
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_lockstep_is_faster_than_real_time(tmp_path_factory, ros_node, strategy):
+    # A ratio within one run (simulated time over the wall time between its first and last
+    # state/true sample), not a fixed time.
+    run = cached_run(tmp_path_factory, ros_node, strategy, 'ideal', 1.0, 3.0)
+    assert run.sim_s / run.wall_s > 1.0, (run.sim_s, run.wall_s)
+
+
+# --- realtime ----------------------------------------------------------------------------------
+
+def test_realtime_balances_while_switching_strategies(tmp_path, ros_node):
+    obs = Observer(ros_node)
+    loop = prepare_loop('realtime', 'ideal', 'lqr', 2.0, 0.0, log_dir=tmp_path)
+    try:
+        loop.start('controller')
+        ros_node.spin_until(lambda: ros_node.node.count_publishers(contract.VOLTAGE_TOPIC) >= 1,
+                            timeout=WAIT_S, what='the controller')
+        loop.start('plant')
+        ros_node.spin_until(lambda: len(obs.truth) >= 10, timeout=WAIT_S, what='the plant')
+        for name in ('nmpc', 'lmpc', 'lqr'):
+            ros_node.spin_for(1.0)
+            result = set_parameter(ros_node, 'strategy', name)
+            assert result.successful, result.reason
+            ros_node.spin_until(lambda n=name: obs.diagnostics and any(
+                v.get(contract.DIAG_KEY_STRATEGY) == n for k, v in obs.diagnostics.items()
+                if 'control loop' in k), timeout=WAIT_S, what=f'{name} active')
+        refused = set_parameter(ros_node, 'strategy', 'foo')
+        assert not refused.successful and 'lqr' in refused.reason and 'foo' in refused.reason
+        assert get_parameter(ros_node, 'strategy') == 'lqr'
+        ros_node.spin_for(1.0)
+    finally:
+        codes = loop.stop()
+        logs = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-3000:]}' for n in loop.processes)
+    assert all(c == 0 for c in codes.values()), f'{codes}\n{logs}'
+    tilt = np.degrees(np.array([x[0] for _, x in obs.truth]))
+    assert np.abs(tilt).max() < 3.0, f'max |tilt| {np.abs(tilt).max():.2f}°\n{logs}'
+    assert np.abs(tilt[-100:]).max() < 0.5, f'end |tilt| {np.abs(tilt[-100:]).max():.2f}°'
