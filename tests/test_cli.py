@@ -248,8 +248,9 @@ def test_bad_input_is_one_clear_line(rwbike, argv, bad):
 # --- make bench ---------------------------------------------------------------------------
 
 def test_bench_core_section_lists_every_strategy_and_the_references():
-    proc = subprocess.run([sys.executable, '-m', 'rwbike_bringup.bench', '--ticks', '20',
-                           '--json'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, '-m', 'rwbike_bringup.bench', '--only', 'core',
+                           '--ticks', '20', '--json'],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     (core,) = [s for s in strict_json(proc.stdout)['sections'] if s['name'] == 'core']
     items = [r['item'] for r in core['rows']]

@@ -1,14 +1,15 @@
 """Timing figures of the workspace (``make bench``): printed, never asserted.
 
-``python -m rwbike_bringup.bench [--section NAME ...] [--json]``
+``python -m rwbike_bringup.bench [--only core,ros,bags] [--quick] [--json]``
 
 The figures are a list of *sections* (:data:`SECTIONS`); each is a function that takes the
-parsed options and returns a :class:`Section` (a titled table). This module has the core
-section; the ROS loop and bag benchmarks add theirs as one more entry of the list, naming
-the function as ``'module:function'`` so that it is imported only when it runs (rclpy
-stays out of the core section)::
+parsed options and returns a :class:`Section` (a titled table) or a list of them. This
+module has the core section; the ROS loop and bag benchmarks
+(:mod:`rwbike_bringup.bench_ros`) add theirs as entries of the list, naming the function
+as ``'module:function'`` so that it is imported only when it runs (rclpy stays out of the
+core section)::
 
-    BenchSection('ros_loop', 'ROS 2 lockstep loop', 'rwbike_bringup.bench_ros:loop_section')
+    BenchSection('ros', 'the three-process loop ...', 'rwbike_bringup.bench_ros:ros_section')
 
 A section that needs options of its own adds them in :func:`build_parser`.
 
@@ -29,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rwbike_bringup.bench_ros import BenchError
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control import closed_loop
 from rwbike_control.strategies import STRATEGIES, Strategy, StrategyConfig, make_strategy
@@ -95,13 +97,14 @@ class BenchSection:
     description: str
     function: Callable[[argparse.Namespace], Section] | str
 
-    def run(self, options: argparse.Namespace) -> Section:
-        """Run the section with the parsed options."""
+    def run(self, options: argparse.Namespace) -> list[Section]:
+        """Run the section with the parsed options; its tables."""
         func = self.function
         if isinstance(func, str):
             module, _, attr = func.partition(':')
             func = getattr(importlib.import_module(module), attr)
-        return func(options)
+        result = func(options)
+        return [result] if isinstance(result, Section) else list(result)
 
 
 # --- timing helpers ----------------------------------------------------------------------
@@ -176,7 +179,7 @@ def core_section(options: argparse.Namespace) -> Section:
     :func:`rwbike_control.closed_loop.simulate` from ``options.tilt_deg`` on the nonlinear
     plant with the paper's settings; only ``compute`` is timed.
     """
-    ticks = options.ticks
+    ticks = options.ticks or (QUICK_TICKS if options.quick else DEFAULT_TICKS)
     config = StrategyConfig(preset='paper')
     rows = _references(ticks)
     matvec = next(r for r in rows if 'mat-vec' in r['item'])['median_us']
@@ -204,9 +207,17 @@ def core_section(options: argparse.Namespace) -> Section:
                    rows=rows, notes=notes)
 
 
+#: Control ticks per strategy of the core section (``--ticks``), and with ``--quick``.
+DEFAULT_TICKS = 1000
+QUICK_TICKS = 100
+
 #: The bench sections, in the order they run. Others append theirs (see the module doc).
 SECTIONS: list[BenchSection] = [
     BenchSection('core', 'strategy.compute in the offline closed loop', core_section),
+    BenchSection('ros', 'the three-process loop: lockstep real-time factor, realtime '
+                 'latency and period jitter', 'rwbike_bringup.bench_ros:ros_section'),
+    BenchSection('bags', 'recorder sustained rate, analysis time per recorded minute',
+                 'rwbike_bringup.bench_ros:bags_section'),
 ]
 
 
@@ -218,6 +229,25 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
     return value
+
+
+def _duration(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or not 0.5 <= value <= 600.0:
+        raise argparse.ArgumentTypeError(
+            f'must be a number of seconds from 0.5 to 600, got {text!r}')
+    return value
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(',') if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f'needs section names separated by commas, '
+                                         f'got {text!r}')
+    return names
 
 
 def _tilt(text: str) -> float:
@@ -237,11 +267,23 @@ def build_parser() -> argparse.ArgumentParser:
         prog='python -m rwbike_bringup.bench',
         description='Timing figures (printed, never asserted). Sections: '
                     + ', '.join(f'{s.name} ({s.description})' for s in SECTIONS))
+    parser.add_argument('--only', type=_names, action='append', default=None,
+                        metavar='NAME[,NAME...]',
+                        help='run only these sections, e.g. --only core,bags (default: all)')
     parser.add_argument('--section', action='append', default=None, metavar='NAME',
-                        help='run only this section (repeatable; default: all)')
-    parser.add_argument('--ticks', type=_positive_int, default=1000,
-                        help='control ticks per strategy in the core section '
-                             '(default: %(default)s)')
+                        help='run only this section (repeatable; same as --only)')
+    parser.add_argument('--quick', action='store_true',
+                        help='a fast smoke run: fewer ticks, one strategy per ROS mode, short '
+                             'runs, fewer recorder rates (figures are rougher)')
+    parser.add_argument('--ticks', type=_positive_int, default=None,
+                        help=f'control ticks per strategy in the core section (default: '
+                             f'{DEFAULT_TICKS}, {QUICK_TICKS} with --quick)')
+    parser.add_argument('--lockstep-duration-s', type=_duration, default=None,
+                        help='simulated seconds of each lockstep run in the ros section '
+                             '(default: 10, 2 with --quick)')
+    parser.add_argument('--realtime-duration-s', type=_duration, default=None,
+                        help='seconds of each realtime run in the ros section '
+                             '(default: 8, 3 with --quick)')
     parser.add_argument('--tilt-deg', type=_tilt, default=3.0,
                         help='initial tilt of the core closed loop, deg (default: %(default)s)')
     parser.add_argument('--strategy', action='append', choices=STRATEGIES, default=None,
@@ -254,8 +296,13 @@ def main(argv: list[str] | None = None) -> int:
     """Run the selected sections and print them."""
     parser = build_parser()
     options = parser.parse_args(argv)
+    if options.lockstep_duration_s is None:
+        options.lockstep_duration_s = 2.0 if options.quick else 10.0
+    if options.realtime_duration_s is None:
+        options.realtime_duration_s = 3.0 if options.quick else 8.0
     known = [s.name for s in SECTIONS]
-    chosen = options.section or known
+    chosen = [n for group in options.only or [] for n in group] + (options.section or [])
+    chosen = chosen or known
     unknown = [name for name in chosen if name not in known]
     if unknown:
         parser.error(f'unknown section(s) {unknown}; allowed: {known}')
@@ -264,8 +311,12 @@ def main(argv: list[str] | None = None) -> int:
         if section.name not in chosen:
             continue
         try:
-            results.append(section.run(options))
-        except ValueError as exc:
+            start = time.perf_counter()
+            tables = section.run(options)
+            took = time.perf_counter() - start
+            tables[-1].notes.append(f'(section {section.name} took {took:.1f} s)')
+            results += tables
+        except (ValueError, BenchError) as exc:
             print(f'bench {section.name}: error: {exc}', file=sys.stderr)
             return 2
     if options.json:
