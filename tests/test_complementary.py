@@ -187,6 +187,36 @@ def test_repeated_or_backward_stamps_are_rejected(stamp):
     assert f.roll == pytest.approx(0.1)
 
 
+@pytest.mark.parametrize('calibration_s', [0.0, 0.05])
+def test_time_going_back_resets_the_filter_and_a_replay_repeats_exactly(calibration_s):
+    rng = np.random.default_rng(3)
+    samples = [(a + rng.normal(0, 0.05, 3), w + rng.normal(0, 0.01, 3))
+               for a, w in (at_rest(0.02 * math.sin(0.1 * k), bias=0.01) for k in range(60))]
+    # 60 samples are 0.3 s: going back to the first one is a restart with stamp_reset_s 0.2.
+    f = ComplementaryFilter(FilterConfig(calibration_duration_s=calibration_s,
+                                         stamp_reset_s=0.2))
+    first = feed(f, samples)
+    again = feed(f, samples)          # the same stamps again: a bag replayed with --loop
+    assert f.resets == 1 and sum(f.rejected.values()) == 0
+    assert again == first
+
+
+@pytest.mark.parametrize('back_s, resets', [(1.0, 0), (1.0 + 1e-9, 1), (0.5, 0), (0.3, 1)])
+def test_only_a_step_back_beyond_stamp_reset_s_is_a_restart(back_s, resets):
+    f = ComplementaryFilter(FilterConfig(calibration_duration_s=0.0,
+                                         stamp_reset_s=1.0 if back_s >= 0.5 else 0.25))
+    t = 5 * T0
+    f.update(t, *at_rest(0.1))
+    back_ns = int(round(back_s * 1e9))
+    if resets:
+        assert f.update(t - back_ns, *at_rest(0.3)).roll == pytest.approx(0.3)
+    else:
+        with pytest.raises(RejectedSampleError, match='not after the previous sample'):
+            f.update(t - back_ns, *at_rest(0.3))
+        assert f.roll == pytest.approx(0.1)
+    assert f.resets == resets
+
+
 def test_cannot_initialise_from_an_accelerometer_far_from_g():
     f = ComplementaryFilter(FilterConfig(calibration_duration_s=0.0))
     with pytest.raises(RejectedSampleError, match='cannot initialise'):
@@ -225,6 +255,7 @@ def test_accel_roll_is_the_plants_convention():
     ({'time_constant_s': math.nan}, 'time_constant_s'),
     ({'calibration_duration_s': -1.0}, 'calibration_duration_s'),
     ({'max_gap_s': math.inf}, 'max_gap_s'),
+    ({'stamp_reset_s': 0.0}, 'stamp_reset_s'),
     ({'initial_gyro_bias_rad_s': 1e9}, 'initial_gyro_bias_rad_s'),
     ({'gain': 0.5}, 'unknown filter setting'),
 ])
@@ -256,13 +287,16 @@ def test_output_is_finite_for_any_input_sequence(samples, calibration, adaptive)
     rejected = 0
     last_stamp = None
     for stamp, accel, gyro in samples:
+        resets = f.resets
         try:
             est = f.update(stamp, accel, gyro)
         except RejectedSampleError as err:
             assert err.reason in REJECT_REASONS
             rejected += 1
             continue
-        assert last_stamp is None or est.stamp_ns > last_stamp
+        # Stamps increase, unless time restarted (more than stamp_reset_s back): a reset.
+        assert last_stamp is None or est.stamp_ns > last_stamp or (
+            f.resets == resets + 1 and (last_stamp - est.stamp_ns) * 1e-9 > 1.0)
         last_stamp = est.stamp_ns
         assert math.isfinite(est.roll) and -math.pi < est.roll <= math.pi
         assert math.isfinite(est.roll_rate)

@@ -139,7 +139,9 @@ def test_strategy_parameter_switches_at_run_time(processes, ros_node, strategy):
     want = expected_voltage(strategy, STATE)
     plant.feed_until(lambda: plant.voltages and abs(plant.voltages[-1] - want) < 1e-3,
                      what=f'{strategy} commanding {want:.4f} V')
-    plant.wait_diag(lambda d: d[contract.DIAG_KEY_STRATEGY] == strategy, f'{strategy} active')
+    # (Fed on: without fresh input the supervisor stops the motor, and no strategy is active.)
+    plant.feed_until(lambda: plant.diag.get(contract.DIAG_KEY_STRATEGY) == strategy,
+                     what=f'{strategy} active')
     assert get_params(ros_node, ['strategy']) == {'strategy': strategy}
 
 
@@ -183,6 +185,10 @@ REFUSED = [
     ('nmpc_solver', 'qpoases', ['nmpc_solver', "'qpoases'", 'sqp', 'ipopt']),
     ('sensing', 'imu', ['sensing', 'read-only']),
     ('rate_hz', 50.0, ['rate_hz', 'read-only']),
+    ('stale_timeout_s', 0.5, ['stale_timeout_s', 'read-only']),
+    ('fall_tilt_limit_deg', 60.0, ['fall_tilt_limit_deg', 'read-only']),
+    ('fault_injection', 'explode', ['fault_injection', "'explode'", 'fail', 'slow']),
+    ('lockstep_wait_timeout_s', 0.0, ['lockstep_wait_timeout_s', '0']),
 ]
 
 
@@ -231,6 +237,9 @@ def test_invalid_parameter_is_refused_with_a_reason(running_controller, name, va
     ({'q_diag': [1.0, 2.0]}, ['q_diag', '4 entries']),
     ({'voltage_limit_v': -1.0}, ['voltage_limit_v', '-1']),
     ({'sensing': 'lidar'}, ['sensing', 'lidar', 'imu', 'ideal']),
+    ({'arm_tilt_limit_deg': 30.0}, ['arm_tilt_limit_deg', '30', 'fall_tilt_limit_deg']),
+    ({'solve_budget_fraction': 1.5}, ['solve_budget_fraction', '1.5']),
+    ({'stale_timeout_s': -0.05}, ['stale_timeout_s', '-0.05']),
 ])
 def test_bad_params_file_exits_with_a_message(processes, tmp_path, params, words):
     lines = ['/**:', '  ros__parameters:'] + [f'    {k}: {v}' for k, v in params.items()]
@@ -288,7 +297,7 @@ def test_bad_samples_are_dropped_counted_and_logged_once_per_burst(processes, ro
 # --- lockstep ------------------------------------------------------------------------------------
 
 def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
-    start_controller(processes, {'use_sim_time': True, 'stale_timeout_s': 1.0,
+    start_controller(processes, {'use_sim_time': True, 'lockstep_wait_timeout_s': 1.0,
                                  'diagnostics_period_s': 0.1})
     plant = Plant(ros_node, sim_time=True)
     plant.wait_connected(plant.truth, plant.clock)

@@ -137,6 +137,26 @@ def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, r
     assert 'sample refused' in processes.log_of(proc)
 
 
+def test_time_going_back_resets_the_filter_and_a_replay_is_filtered_again(processes,
+                                                                          ros_node):
+    raw = RawImu(ros_node)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    t0, n = 5 * T0_NS, 250    # 1.25 s of samples: going back to t0 is beyond stamp_reset_s
+    raw.send_static(0.05, n, bias=0.01, noise=0.02, t0=t0, seed=4)
+    first = [(convert.stamp_to_ns(m.header.stamp), convert.imu_roll(m)) for m in raw.out]
+    raw.send_static(0.05, n, bias=0.01, noise=0.02, t0=t0, seed=4)  # the same, looped
+    again = [(convert.stamp_to_ns(m.header.stamp), convert.imu_roll(m))
+             for m in raw.out[n:]]
+    assert again == first      # reset, then filtered exactly as the first time
+    ros_node.spin_until(lambda: raw.diag.get('accepted') == str(2 * n), timeout=10,
+                        what='the replay in /diagnostics')
+    assert raw.diag['resets'] == '1' and raw.diag['rejected'] == '0'
+    assert raw.diag['dropped_non_finite_output'] == '0'
+    assert 'filter reset' in processes.log_of(proc)
+
+
 def _set(probe, client, name, value):
     future = client.set_parameters([Parameter(name, value=value)])
     probe.spin_until(future.done, timeout=10, what=f'setting {name}')

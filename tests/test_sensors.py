@@ -291,6 +291,41 @@ def test_realtime_watchdog_switches_at_the_deadline_exactly():
     np.testing.assert_allclose(rt.core.state, x, atol=1e-10)
 
 
+def test_reset_state_puts_the_bike_back_and_time_goes_on():
+    params = model.preset('paper')
+    plant = LockstepPlant(_core('paper', (0.0, 0.0, 0.0, 0.0), push_duration_s=0.5), 0.01)
+    plant.start()
+    plant.core.push(3.0)
+    for _ in range(30):
+        last = plant.step(12.0)[-1]
+    assert abs(last.encoder.angle) > 1.0 and plant.core.pushes
+    x0 = (math.radians(1.0), 0.0, 0.0, 0.0)
+    plant.core.reset_state(x0)
+    assert plant.core.pushes == () and plant.core.t_ns == last.stamp_ns
+    out = plant.step(2.0)[-1]
+    assert out.stamp_ns == last.stamp_ns + 10_000_000
+    np.testing.assert_allclose(out.truth, model.integrate(params, np.array(x0), 2.0, 0.01,
+                                                          0.001), atol=1e-12)
+    # The encoder starts afresh: no speed spike from the angle jumping back to 0.
+    assert abs(out.encoder.speed - out.truth[3]) < 0.4
+    with pytest.raises(ValueError, match='state'):
+        plant.core.reset_state((math.nan, 0.0, 0.0, 0.0))
+
+
+def test_realtime_watchdog_is_the_command_watchdog():
+    rt = RealtimePlant(_core(), command_timeout_s=0.1)
+    t0 = rt.core.t_ns
+    rt.command(4.0, t0 + 20_000_000)
+    rt.tick(t0 + 400_000_000)
+    status = rt.watchdog_status()
+    assert status.tripped and status.tripped_at_ns == t0 + 120_000_000
+    assert status.last_command_ns == t0 + 20_000_000 == rt.last_command_ns
+    rt.command_timeout_s = 0.25
+    assert rt.watchdog.command_timeout_s == 0.25
+    with pytest.raises(ValueError, match='command_timeout_s'):
+        rt.command_timeout_s = -1.0
+
+
 def test_realtime_skips_a_long_stall():
     rt = RealtimePlant(_core(), command_timeout_s=0.0, max_catch_up_s=0.5)
     t0 = rt.core.t_ns

@@ -602,6 +602,16 @@ def test_output_is_clamped_to_the_voltage_limit():
     assert out.counters['output_guard:clamped'] == 1
 
 
+def test_set_voltage_limit_moves_the_output_guard():
+    sup = make(ScriptedStrategy(default='huge'))
+    assert step(sup, T0, upright()).voltage == LIMIT
+    sup.set_voltage_limit(5.0)
+    assert step(sup, T0 + DT, upright()).voltage == 5.0
+    assert sup.config.voltage_limit_v == 5.0
+    with pytest.raises(ValueError, match='voltage_limit_v must be a finite number > 0'):
+        sup.set_voltage_limit(math.inf)
+
+
 # --- property tests -------------------------------------------------------------------------
 
 floats = st.floats(allow_nan=True, allow_infinity=True)

@@ -94,6 +94,18 @@ def test_clock_going_back_trips_it():
     assert wd.status(T0 - 5 * MS).trips == 1
 
 
+def test_status_gives_the_times_of_the_last_command_and_of_the_trip():
+    wd = CommandWatchdog(0.1)
+    assert wd.status(T0).last_command_ns is None and wd.status(T0).tripped_at_ns is None
+    wd.command(1.0, T0 + 7 * MS)
+    late = wd.status(T0 + 500 * MS)      # queried long after: the trip is at the deadline
+    assert late.last_command_ns == T0 + 7 * MS and late.tripped_at_ns == T0 + 107 * MS
+    assert late.values()['watchdog_tripped_at_s'] == '1.107000000'
+    assert late.values()['last_command_time_s'] == '1.007000000'
+    wd.command(1.0, T0 + 600 * MS)
+    assert not wd.tripped and wd.tripped_at_ns == T0 + 107 * MS and wd.trips == 1
+
+
 def test_set_timeout():
     wd = CommandWatchdog(0.1)
     wd.command(1.0, T0)

@@ -15,5 +15,14 @@
     horizon: 5               # MPC horizon N (1..50)
     voltage_limit_v: 12.0    # |V| <= voltage_limit_v (0 < v <= 24)
     nmpc_solver: sqp         # sqp (CasADi sqpmethod + qrqp) | ipopt
-    stale_timeout_s: 0.5     # lockstep: max wall wait of a tick for its samples (s)
+    lockstep_wait_timeout_s: 0.5  # lockstep: max wall wait of a tick for its samples (s)
+    # Supervisor (read-only): arming, stale input, solve deadline, fall detection.
+    auto_arm: true           # arm by itself when the data is fresh and the bike near upright
+    arm_tilt_limit_deg: 5.0  # arming needs |tilt| below this (deg)
+    recoverable_tilt_deg: 3.5  # a stale-input fault clears by itself only within this (deg)
+    stale_timeout_s: 0.05    # input older than this (node clock, s) -> 0 V and a fault
+    solve_budget_fraction: 0.7  # a solve longer than this share of the period -> LQR
+    fall_tilt_limit_deg: 25.0  # |tilt| beyond this (deg) for fall_time_s -> FALLEN, 0 V
+    fall_time_s: 0.1
+    fault_injection: none    # TEST TOOL ONLY: none | fail | slow (solves fail / overrun)
     diagnostics_period_s: 1.0  # /diagnostics period, wall clock (s); read-only

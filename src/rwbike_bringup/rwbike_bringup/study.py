@@ -101,7 +101,7 @@ IMU_START_TOPICS = (contract.IMU_RAW_TOPIC, contract.WHEEL_TOPIC, contract.IMU_T
 #: loaded machine they can take longer than the default 0.5 s of wall time, and a tick
 #: computed without them would make the run depend on the load. Diagnostics more often, so
 #: the bag has the controller's counters near the end of even a short run.
-STUDY_CONTROLLER_PARAMS = {'stale_timeout_s': 5.0, 'diagnostics_period_s': 0.5}
+STUDY_CONTROLLER_PARAMS = {'lockstep_wait_timeout_s': 5.0, 'diagnostics_period_s': 0.5}
 #: Who publishes each recorded topic (the stage after which the recorder must have it).
 _PUBLISHER = {
     contract.TRUE_STATE_TOPIC: 'plant', contract.WHEEL_TOPIC: 'plant',

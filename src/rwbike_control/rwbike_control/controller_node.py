@@ -5,17 +5,37 @@ It runs the selected strategy (LQR, LMPC or NMPC) at ``rate_hz`` on the node clo
 (``sensing:=ideal``), and publishes ``motor/voltage_cmd``, ``state/estimate`` (the state it
 used) and ``/diagnostics``. With ``use_sim_time:=true`` it takes the controller's half of
 the lockstep protocol (``docs/architecture.md``): a tick waits until the samples stamped at
-its time have arrived, and every tick publishes exactly one command.
+its time have arrived (at most ``lockstep_wait_timeout_s`` of wall time), and every tick
+publishes exactly one command.
+
+Every command goes through the safety supervisor (:mod:`rwbike_control.supervisor`): the
+motor is driven only while armed (``auto_arm`` near upright, or the ``~/arm`` service;
+``~/disarm``), stale input (``stale_timeout_s`` on the node clock) gives 0 V and a fault
+that clears by itself, a failing or overrunning MPC solve is replaced by the LQR command of
+the same tick (latched after 3 in a row, released after 50 good shadow solves), a fall
+(``fall_tilt_limit_deg`` for ``fall_time_s``) latches FALLEN at 0 V until re-armed upright,
+and the published voltage is always finite and within ``voltage_limit_v``. A sample that is
+not finite, impossible, in the wrong frame or out of order is dropped, counted and logged
+once per burst; time going back (a replayed bag with ``--loop``) forgets the held samples
+and restarts the strategies' warm starts. In lockstep a solve's deadline is judged on its
+CPU time (:mod:`rwbike_control.fault_injection`), so the host's load cannot make a
+deterministic run fall back. ``fault_injection`` (``fail``, ``slow``) is a test and
+diagnostic tool that makes the strategy's solves fail or overrun.
+
+``/diagnostics`` carries one status ``controller: control loop``: every
+``diagnostics_period_s`` of wall time (``report: periodic``), and at each tick whose
+supervisor outcome differs from the tick before (``report: change``, stamped with the
+tick's time), so each transition is in a recorded bag at the tick it happened.
 
 The node only maps messages and parameters: sample checks and the tick rule are
-:mod:`rwbike_control.sensing`, strategy switching and rebuilds :mod:`rwbike_control.switching`.
-Topics, QoS, frames and conversions come from :mod:`rwbike_msgs_py`; parameters are declared
-and validated with :mod:`rwbike_msgs_py.params`. ``docs/nodes.md`` lists them all.
+:mod:`rwbike_control.sensing`, strategy switching and rebuilds :mod:`rwbike_control.switching`,
+the safety rules :mod:`rwbike_control.supervisor`. Topics, QoS, frames and conversions come
+from :mod:`rwbike_msgs_py`; parameters are declared and validated with
+:mod:`rwbike_msgs_py.params`. ``docs/nodes.md`` lists them all.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from functools import partial
@@ -28,12 +48,18 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from rwbike_msgs_py import contract, convert, params, shutdown
 from rwbike_plant.model import PRESETS
 
+from . import supervisor as sup
+from .fault_injection import FAULT_INJECTION_MODES, FaultInjectingStrategy
 from .sensing import (
+    FRAME,
     IMU,
+    INVALID,
+    OLD_STAMP,
     REJECTION_REASONS,
     SENSING_MODES,
     TRUE_STATE,
@@ -42,7 +68,7 @@ from .sensing import (
     Tick,
     TickScheduler,
 )
-from .strategies import STRATEGIES
+from .strategies import STRATEGIES, Strategy
 from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
 from .switching import (
     HORIZON_RANGE,
@@ -53,18 +79,49 @@ from .switching import (
     StrategySwitcher,
 )
 
-#: How often, per stale timeout, a pending lockstep tick is checked against it (wall clock).
+#: How often, per wait timeout, a pending lockstep tick is checked against it (wall clock).
 _WATCHDOG_CHECKS_PER_TIMEOUT = 5
-#: Minimum wall time (s) between two log lines about refused samples (one per burst).
-_REJECTION_LOG_PERIOD_S = 2.0
+#: Events of one kind less than this far apart (node clock, s) are one burst: logged once.
+_BURST_QUIET_S = 1.0
+#: The injected ``slow`` solve takes this many times the solve budget.
+_SLOW_FACTOR = 1.5
+#: Why the supervisor refused a sample, in the coarser words of the node's own counters
+#: (``rejected_<reason>``): unusable values, the wrong frame, or out of order.
+_REJECTION_KIND = {
+    sup.REASON_DECODE: INVALID, sup.REASON_NON_FINITE: INVALID,
+    sup.REASON_OUT_OF_RANGE: INVALID, sup.REASON_INVALID: INVALID,
+    sup.REASON_STAMP_NOT_FINITE: INVALID, sup.REASON_STAMP_OUT_OF_RANGE: INVALID,
+    FRAME: FRAME,
+    sup.REASON_STAMP_REPEATED: OLD_STAMP, sup.REASON_STAMP_BACKWARDS: OLD_STAMP,
+}
+#: Supervisor settings that are node parameters (name -> SupervisorConfig field).
+_SUPERVISOR_PARAMS = ('auto_arm', 'arm_tilt_limit_deg', 'recoverable_tilt_deg',
+                      'stale_timeout_s', 'fall_tilt_limit_deg', 'fall_time_s')
 
 
 def _check_q_diag(value) -> str | None:
     return None if len(value) == 4 else f'needs 4 entries (Q = diag(q_diag)), got {len(value)}'
 
 
+def _value_problem(source: str, values: tuple) -> tuple[str, str]:
+    """(reason, detail) for a decoded sample's numbers; ('', '') when they are usable."""
+    if source == IMU:
+        return sup.sample_problem({'tilt': values[0], 'tilt_rate': values[1]},
+                                  {'tilt': sup.TILT_LIMIT_RAD,
+                                   'tilt_rate': sup.RATE_LIMIT_RAD_S})
+    if source == WHEEL:
+        return sup.sample_problem({'wheel_angle': values[0], 'wheel_speed': values[1]},
+                                  {'wheel_speed': sup.WHEEL_SPEED_LIMIT_RAD_S})
+    return sup.state_problem(values)
+
+
+def _exact_s(t_ns: int) -> str:
+    """A time in ns as exact decimal seconds (a float holds epoch times to ~0.2 us only)."""
+    return f'{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}'
+
+
 class ControllerNode(Node):
-    """Balancing controller: sensing → strategy → motor voltage, with diagnostics."""
+    """Balancing controller: sensing → supervised strategy → motor voltage, with diagnostics."""
 
     def __init__(self, **kwargs):
         super().__init__(contract.CONTROLLER_NODE, **kwargs)
@@ -74,10 +131,25 @@ class ControllerNode(Node):
         settings = self._settings({})
         self.switcher = StrategySwitcher(get('strategy'), settings)
         self.assembler = StateAssembler(get('sensing'), imu_frame=contract.IMU_FRAME)
-        self.scheduler = TickScheduler(self.assembler, self.lockstep, get('stale_timeout_s'))
+        # The scheduler's timeout: how long a lockstep tick waits (wall clock) for its
+        # samples; in realtime, how old (node clock) the samples of a tick may be.
+        self.scheduler = TickScheduler(
+            self.assembler, self.lockstep,
+            get('lockstep_wait_timeout_s') if self.lockstep else get('stale_timeout_s'))
+        self.supervisor = sup.Supervisor(self._supervisor_config(params.rules(self).values()),
+                                         self._wrap(self.switcher.active))
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._last_voltage = 0.0
+        self._last_output: sup.SupervisorOutput | None = None
+        self._last_report_key = None
+        self._last_tick_ns: int | None = None
+        self._last_seen_ns = 0          # the latest node-clock time the supervisor was given
+        self._last_fault = ''
+        self._last_rejection = ''
+        self._rejected = dict.fromkeys(REJECTION_REASONS, 0)
+        self._reported_rejections = 0
+        self._bursts = sup.BurstLog(quiet_s=_BURST_QUIET_S)
         self._stats = _TickStats()
         self._estimate_pub = self.create_publisher(JointState, contract.ESTIMATE_TOPIC,
                                                    contract.STREAM_QOS)
@@ -99,6 +171,8 @@ class ControllerNode(Node):
         self._voltage_pub = None
         if not self._waiting_for:
             self._offer_command_topic()
+        self.create_service(Trigger, '~/arm', self._on_arm)
+        self.create_service(Trigger, '~/disarm', self._on_disarm)
         # The control timer is on the node clock (sim time in lockstep: it fires when /clock
         # reaches each t_k); the watchdog and diagnostics run on wall time, so they keep going
         # while the simulation waits.
@@ -106,12 +180,18 @@ class ControllerNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
             self._watchdog = self.create_timer(
-                get('stale_timeout_s') / _WATCHDOG_CHECKS_PER_TIMEOUT, self._on_watchdog,
-                clock=steady)
-        self.create_timer(get('diagnostics_period_s'), self._publish_diagnostics, clock=steady)
+                get('lockstep_wait_timeout_s') / _WATCHDOG_CHECKS_PER_TIMEOUT,
+                self._on_watchdog, clock=steady)
+        self.create_timer(get('diagnostics_period_s'), self._on_diagnostics_timer,
+                          clock=steady)
+        c = self.supervisor.config
         self.get_logger().info(
             f'{self.switcher.active.name} from {self.assembler.sensing} sensing at '
-            f'{get("rate_hz"):g} Hz, {"lockstep (sim time)" if self.lockstep else "realtime"}')
+            f'{get("rate_hz"):g} Hz, {"lockstep (sim time)" if self.lockstep else "realtime"}; '
+            f'supervisor: {"auto-arm" if c.auto_arm else "arm on request"} below '
+            f'{c.arm_tilt_limit_deg:g} deg, stale after {c.stale_timeout_s:g} s, solve budget '
+            f'{c.solve_budget_s * 1e3:.2f} ms, fall beyond {c.fall_tilt_limit_deg:g} deg for '
+            f'{c.fall_time_s:g} s')
 
     # --- parameters ------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -138,14 +218,43 @@ class ControllerNode(Node):
                   range=(0.0, MAX_VOLTAGE_LIMIT_V), min_exclusive=True)
         p.declare('nmpc_solver', 'sqp', 'NLP solver of the NMPC: sqp (CasADi sqpmethod with '
                   'qrqp, the paper\'s method) or ipopt.', choices=tuple(NMPC_SOLVERS))
-        p.declare('stale_timeout_s', 0.5, 'Lockstep: longest wall-clock wait (s) of a tick for '
-                  'its samples before it is computed with what is there (stale). Realtime: '
-                  'samples older than this (s) make the tick stale.', range=(0.0, 60.0),
-                  min_exclusive=True)
+        p.declare('lockstep_wait_timeout_s', 0.5, 'Lockstep only: longest wall-clock wait (s) '
+                  'of a tick for its samples; then it is computed with what is there (counted '
+                  'in stale_ticks; the supervisor judges how old that is, on sim time).',
+                  range=(0.0, 60.0), min_exclusive=True)
+        defaults = sup.SupervisorConfig()
+        # The fall limit first: the arm and recoverable limits must be below it.
+        p.declare('fall_tilt_limit_deg', defaults.fall_tilt_limit_deg, '|tilt| beyond this '
+                  '(deg) for longer than fall_time_s is a fall: FALLEN, 0 V until re-armed.',
+                  range=(0.0, 89.0), min_exclusive=True, read_only=True)
+        p.declare('fall_time_s', defaults.fall_time_s, 'How long |tilt| must stay beyond '
+                  'fall_tilt_limit_deg to count as a fall (s).', range=(0.0, 10.0),
+                  min_exclusive=True, read_only=True)
+        p.declare('auto_arm', defaults.auto_arm, 'Arm by itself once the data is fresh and '
+                  '|tilt| < arm_tilt_limit_deg; otherwise only the ~/arm service arms.',
+                  read_only=True)
+        p.declare('arm_tilt_limit_deg', defaults.arm_tilt_limit_deg, 'Arming (auto or '
+                  '~/arm) needs |tilt| below this (deg).', range=(0.0, 89.0),
+                  min_exclusive=True, read_only=True)
+        p.declare('recoverable_tilt_deg', defaults.recoverable_tilt_deg, 'A stale-input fault '
+                  'clears by itself only while |tilt| <= this (deg): the bike can still be '
+                  'caught.', range=(0.0, 89.0), min_exclusive=True, read_only=True)
+        p.declare('stale_timeout_s', defaults.stale_timeout_s, 'Input older than this (s, on '
+                  'the node clock: sim time in lockstep) gives 0 V and a stale fault.',
+                  range=(0.0, 60.0), min_exclusive=True, read_only=True)
+        p.declare('solve_budget_fraction', 0.7, 'A solve longer than this fraction of the '
+                  'control period is a deadline overrun: the LQR command is applied instead '
+                  '(CPU time in lockstep, wall time in realtime).', range=(0.0, 1.0),
+                  min_exclusive=True, read_only=True)
+        p.declare('fault_injection', 'none', 'TEST AND DIAGNOSTIC TOOL: none; fail = every '
+                  'solve of the strategy reports failure; slow = every solve takes longer '
+                  'than the budget. Switchable at run time.', choices=FAULT_INJECTION_MODES)
         p.declare('diagnostics_period_s', 1.0, 'Period (s, wall clock) of /diagnostics.',
                   range=(0.0, 3600.0), min_exclusive=True, read_only=True)
-        # Weights, horizon, preset and limit must give a strategy that can be designed.
+        # Weights, horizon, preset and limit must give a strategy that can be designed; the
+        # supervisor's limits must fit together.
         p.add_check(self._check_settings)
+        p.add_check(lambda values: self._supervisor_config(values) and None)
 
     def _check_settings(self, values) -> None:
         self._settings(values).validate()  # raises ValueError naming the bad setting
@@ -163,16 +272,41 @@ class ControllerNode(Node):
             current['dt_s'] = 1.0 / float(current['rate_hz'])
         return StrategySettings().with_changes(current)
 
+    def _supervisor_config(self, values) -> sup.SupervisorConfig:
+        """The supervisor's settings from parameter values (missing ones: the defaults).
+
+        Raises
+        ------
+        ValueError
+            Naming the setting that does not fit (e.g. an arm limit beyond the fall limit).
+        """
+        fields = {n: values[n] for n in _SUPERVISOR_PARAMS if n in values}
+        period = 1.0 / float(values.get('rate_hz', 100.0))
+        return sup.SupervisorConfig(
+            required_sources=sup.sources_for_sensing(values.get('sensing', 'imu')),
+            control_period_s=period,
+            voltage_limit_v=values.get('voltage_limit_v', PAPER_VOLTAGE_LIMIT_V),
+            solve_budget_s=values.get('solve_budget_fraction', 0.7) * period, **fields)
+
+    def _wrap(self, strategy: Strategy, mode: str | None = None) -> FaultInjectingStrategy:
+        """The strategy as the supervisor runs it: timed on the right clock, faults injected."""
+        budget = self._supervisor_config(params.rules(self).values()).solve_budget_s
+        return FaultInjectingStrategy(
+            strategy, mode=self._value('fault_injection') if mode is None else mode,
+            slow_s=_SLOW_FACTOR * budget, solve_clock='cpu' if self.lockstep else 'wall')
+
     def _apply_parameters(self, changed) -> None:
         """Post-set callback: the change was validated; hand it to the cores."""
         values = params.changed(changed)
         if 'strategy' in values:
             self.switcher.request_strategy(values['strategy'])
-        if 'stale_timeout_s' in values:
-            self.scheduler.stale_timeout_s = float(values['stale_timeout_s'])
-            if self.lockstep:
-                self._watchdog.timer_period_ns = int(
-                    values['stale_timeout_s'] / _WATCHDOG_CHECKS_PER_TIMEOUT * 1e9)
+        if 'lockstep_wait_timeout_s' in values and self.lockstep:
+            self.scheduler.stale_timeout_s = float(values['lockstep_wait_timeout_s'])
+            self._watchdog.timer_period_ns = int(
+                values['lockstep_wait_timeout_s'] / _WATCHDOG_CHECKS_PER_TIMEOUT * 1e9)
+        if 'fault_injection' in values:
+            self.supervisor.strategy.mode = values['fault_injection']
+            self.get_logger().warning(f'fault injection: {values["fault_injection"]}')
         if any(name in SETTING_NAMES for name in values):
             self.switcher.request_settings(self._settings(values))
 
@@ -187,6 +321,16 @@ class ControllerNode(Node):
         self._voltage_pub = self.create_publisher(Float64, contract.VOLTAGE_TOPIC,
                                                   contract.COMMAND_QOS)
 
+    # --- time ------------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        """The node clock; before the first /clock (lockstep) the latest time seen."""
+        now = self.get_clock().now().nanoseconds
+        return now if now > 0 else self._last_seen_ns
+
+    def _seen(self, t_ns: int) -> float:
+        self._last_seen_ns = t_ns
+        return t_ns * 1e-9
+
     # --- samples ---------------------------------------------------------------------------
     def _on_imu(self, msg: Imu) -> None:
         self._offer(IMU, msg.header, lambda: convert.imu_roll(msg))
@@ -198,16 +342,70 @@ class ControllerNode(Node):
         self._offer(TRUE_STATE, msg.header, lambda: convert.joint_state_to_state(msg))
 
     def _offer(self, source: str, header, read) -> None:
-        rejection = self.assembler.offer(source, convert.stamp_to_ns(header.stamp), read,
-                                         header.frame_id)
-        if rejection is not None:
-            counts = ', '.join(f'{k} {v}' for k, v in self.assembler.rejected.items())
-            self.get_logger().warning(f'refused a sample: {rejection.message} (refused so '
-                                      f'far: {counts})',
-                                      throttle_duration_sec=_REJECTION_LOG_PERIOD_S)
+        """Judge one sample (supervisor), keep it (assembler), complete a pending tick."""
+        stamp_ns = convert.stamp_to_ns(header.stamp)
+        arrival_ns = self.get_clock().now().nanoseconds
+        if arrival_ns == 0:
+            # Lockstep before the first /clock: the plant's t_0 samples come just before
+            # it, and their stamp is the only time there is.
+            arrival_ns = max(self._last_seen_ns, min(stamp_ns, int(sup.MAX_TIME_S * 1e9) - 1))
+        reason, detail, values = '', '', ()
+        if source == IMU and header.frame_id != contract.IMU_FRAME:
+            reason = FRAME
+            detail = f'frame {header.frame_id!r}, expected {contract.IMU_FRAME!r}'
+        else:
+            try:
+                values = tuple(float(v) for v in read())
+                if len(values) != (4 if source == TRUE_STATE else 2):
+                    raise ValueError(f'{len(values)} values')
+                reason, detail = _value_problem(source, values)
+            except convert.NonFiniteError as exc:
+                reason, detail = sup.REASON_NON_FINITE, f'not usable: {exc}'
+            except (ValueError, TypeError) as exc:
+                reason, detail = sup.REASON_DECODE, f'not usable: {exc}'
+        verdict = self.supervisor.input_sample(source, stamp_ns * 1e-9, self._seen(arrival_ns),
+                                               ok=not reason, reason=reason)
+        if verdict.reset:
+            # Time went back (a replay started again): the held samples are of another run.
+            self.assembler.forget_samples()
+            self.get_logger().info(f'{source} sample stamped {_exact_s(stamp_ns)} s: time '
+                                   'went back, held samples forgotten, warm starts reset')
+        if not verdict.accepted:
+            if verdict.reason in (sup.REASON_STAMP_BACKWARDS, sup.REASON_STAMP_REPEATED):
+                detail = (f'stamped {stamp_ns} ns, older than or the same as the last '
+                          f'accepted one')
+            self._refused(source, verdict.reason, f'{source} sample {detail}', arrival_ns)
+            return
+        rejection = self.assembler.offer(source, stamp_ns, lambda: values, header.frame_id)
+        if rejection is not None:   # the supervisor's checks include the assembler's
+            self._refused(source, rejection.reason, rejection.message, arrival_ns)
             return
         for tick in self.scheduler.on_sample():
             self._run(tick)
+
+    def _refused(self, source: str, reason: str, message: str, now_ns: int) -> None:
+        self._rejected[_REJECTION_KIND.get(reason, INVALID)] += 1
+        self._last_rejection = message
+        if self._bursts.event('sample refusals', now_ns * 1e-9):
+            counts = ', '.join(f'{k} {v}' for k, v in self._rejected.items())
+            self.get_logger().warning(f'refused a sample: {message} (refused so far: {counts}; '
+                                      'more of them are summed up, not logged)')
+
+    # --- services ---------------------------------------------------------------------------
+    def _on_arm(self, request, response):
+        response.success, response.message = self.supervisor.request_arm(
+            self._seen(self._now_ns()))
+        if response.success:   # (rclpy wants one severity per logging call site)
+            self.get_logger().info(f'~/arm: {response.message}')
+        else:
+            self.get_logger().warning(f'~/arm: {response.message}')
+        return response
+
+    def _on_disarm(self, request, response):
+        response.success, response.message = self.supervisor.request_disarm(
+            self._seen(self._now_ns()))
+        self.get_logger().warning(f'~/disarm: {response.message}')
+        return response
 
     # --- ticks -----------------------------------------------------------------------------
     def _on_control_timer(self) -> None:
@@ -220,88 +418,120 @@ class ControllerNode(Node):
             self._run(tick)
 
     def _run(self, tick: Tick) -> None:
-        voltage = self._command(tick)
+        out = self._command(tick)
         # The command first: in lockstep the plant is waiting for it. (Without the command
         # topic no plant has started yet: there is nobody to send it to.)
         if self._voltage_pub is not None:
-            self._voltage_pub.publish(convert.voltage_msg(voltage))
-        self._last_voltage = voltage
+            self._voltage_pub.publish(convert.voltage_msg(out.voltage))
+        self._last_voltage = out.voltage
         if tick.state is not None:
             self._estimate_pub.publish(convert.state_to_joint_state(tick.state, tick.t_ns))
+        key = (out.state, out.active, out.fault_text, out.fallback,
+               self.supervisor.strategy.mode)
+        if key != self._last_report_key:
+            self._last_report_key = key
+            self._publish_diagnostics('change', tick.t_ns)
 
-    def _command(self, tick: Tick) -> float:
-        """The one place where a strategy's result becomes the published voltage.
-
-        Faults are counted for diagnostics: no state yet (0 V), stale input (computed
-        anyway), a solver that reports failure (the strategy's own fallback is applied), an
-        exception in the strategy (the LQR of the same design takes over). The output is
-        always finite and within ``voltage_limit_v``.
-        """
-        stats = self._stats
+    def _command(self, tick: Tick) -> sup.SupervisorOutput:
+        """The one place where a command is decided: the supervisor around the strategy."""
         strategy = self.switcher.at_tick(tick.state, self._last_voltage)
-        stats.begin_tick(tick.t_ns)
-        if tick.stale:
-            stats.fault('stale_input', f'input {tick.input_age_s:.3g} s old at tick '
-                                       f'{tick.t_ns * 1e-9:.3f} s')
-        if tick.state is None:
-            stats.fault('no_input', 'no sample from ' + ', '.join(self.assembler.required))
-            return 0.0
-        try:
-            result = strategy.compute(tick.state)
-        except Exception as exc:  # noqa: BLE001 - a strategy error must not stop the loop
-            stats.fault('strategy_error', f'{strategy.name}: {exc}')
-            result = self.switcher.fallback().compute(tick.state)
-        if not result.success:
-            stats.fault('solver_failure', f'{strategy.name}: {result.status}')
-        stats.solve(result.solve_time_s, result.status)
-        limit = self.switcher.settings.voltage_limit_v
-        voltage = result.voltage if math.isfinite(result.voltage) else 0.0
-        return min(limit, max(-limit, float(voltage)))
+        wrapped = self.supervisor.strategy
+        if strategy is not wrapped.inner:   # switched, or a rebuilt generation swapped in
+            if strategy.config.voltage_limit_v != self.supervisor.config.voltage_limit_v:
+                self.supervisor.set_voltage_limit(strategy.config.voltage_limit_v)
+            self.supervisor.set_strategy(self._wrap(strategy, wrapped.mode))
+        self._stats.begin_tick(tick.t_ns)
+        self._last_tick_ns = tick.t_ns
+        previous = self._last_output
+        now_ns = tick.t_ns
+        if 0 < self._last_seen_ns - now_ns <= self.supervisor.config.stamp_reset_s * 1e9:
+            # A tick completed late, after a newer time was seen: judge it at that time (a
+            # clock going back by more is a restart of time, which the supervisor handles).
+            now_ns = self._last_seen_ns
+        out = self.supervisor.tick(self._seen(now_ns), tick.state)
+        self._last_output = out
+        if out.result is not None:
+            self._stats.solve(out.result.solve_time_s, out.result.status)
+        now_s = tick.t_ns * 1e-9
+        if out.detail and self._bursts.event('strategy failures', now_s):
+            self.get_logger().warning(f'tick at {now_s:.3f} s: {out.detail}')
+        before = previous.fault_text if previous is not None else ''
+        if out.fault_text != before:
+            if out.fault_text:
+                self._last_fault = f'{now_s:.3f} s: {out.message}'
+                self._stats.new_faults += 1
+                self.get_logger().warning(f'tick at {now_s:.3f} s: {out.message}')
+            else:
+                self.get_logger().info(f'tick at {now_s:.3f} s: faults cleared, {out.message}')
+        return out
 
     # --- diagnostics -----------------------------------------------------------------------
-    def _publish_diagnostics(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
-        stats, rejected = self._stats, self.assembler.rejected
-        rate = stats.rate_hz()
-        values = {
-            contract.DIAG_KEY_STRATEGY: self.switcher.active.name,
+    def _on_diagnostics_timer(self) -> None:
+        now_s = self._now_ns() * 1e-9
+        for burst in self._bursts.poll(now_s):
+            self.get_logger().warning(burst.message)
+        self._publish_diagnostics('periodic', self._now_ns())
+
+    def _publish_diagnostics(self, report: str, stamp_ns: int) -> None:
+        stats, out = self._stats, self._last_output
+        rejected_total = sum(self._rejected.values())
+        values: dict = {'report': report}
+        if out is not None:   # no strategy or fault to report before the first tick
+            values[contract.DIAG_KEY_STRATEGY] = out.active
+            values[contract.DIAG_KEY_FAULT] = out.fault_text
+            values.update(out.diagnostic_values())
+        else:
+            values['supervisor_state'] = self.supervisor.state.value
+        # The counters as they are now (samples refused since the last tick included).
+        values.update(sorted(self.supervisor.counters().items()))
+        values.update({
+            'tick': stats.ticks,
+            'tick_time_s': '' if self._last_tick_ns is None else _exact_s(self._last_tick_ns),
+            'fault_injection': self.supervisor.strategy.mode,
             'strategy_requested': self.switcher.wanted,
             'sensing': self.assembler.sensing,
             'mode': 'lockstep' if self.lockstep else 'realtime',
             'rate_hz': self._value('rate_hz'),
-            'measured_rate_hz': rate,
             'ticks': stats.ticks,
             'solve_time_last_s': stats.solve_last_s,
             'solve_time_mean_s': stats.solve_mean_s(),
             'solve_time_max_s': stats.solve_max_s,
-            'solver_status': stats.last_status,
-            contract.DIAG_KEY_FAULT: ','.join(stats.tick_faults),
-            'faults': stats.faults_total,
-            **{f'fault_{k}': v for k, v in sorted(stats.faults.items())},
-            'last_fault': stats.last_fault,
+            'last_fault': self._last_fault,
             'stale_ticks': self.scheduler.stale_ticks,
-            'rejected_total': sum(rejected.values()),
-            **{f'rejected_{k}': rejected[k] for k in REJECTION_REASONS},
-            'last_rejection': (self.assembler.last_rejection.message
-                               if self.assembler.last_rejection else ''),
+            'rejected_total': rejected_total,
+            **{f'rejected_{k}': v for k, v in self._rejected.items()},
+            'last_rejection': self._last_rejection,
             'rebuild_pending': self.switcher.rebuild_pending,
             'rebuilds': self.switcher.rebuilds,
             'build_error': self.switcher.build_error,
             'voltage_last_v': self._last_voltage,
-        }
-        new_faults, new_rejections = stats.take_period(sum(rejected.values()))
+        })
+        ages = self.supervisor.source_ages_s(self._seen(max(self._now_ns(),
+                                                            self._last_seen_ns)))
+        for source, age in ages.items():
+            values[f'age_{source}_s'] = '' if age is None else age
+        if report == 'periodic':
+            values['measured_rate_hz'] = stats.rate_hz()
+            new_faults, self._stats.new_faults = stats.new_faults, 0
+            new_rejections = rejected_total - self._reported_rejections
+            self._reported_rejections = rejected_total
+        else:
+            new_faults = new_rejections = 0
         if self.switcher.build_error:
             level, message = 'ERROR', 'strategy rebuild failed: ' + self.switcher.build_error
-        elif new_faults or new_rejections:
-            level, message = 'WARN', (f'{new_faults} faults, {new_rejections} refused samples '
-                                      'since the last report')
+        elif out is None:
+            level, message = 'OK', 'waiting for the first tick'
         else:
-            level, message = 'OK', f'{self.switcher.active.name} running'
+            level, message = out.level, out.message
+            if level == 'OK' and (new_faults or new_rejections):
+                level = 'WARN'
+                message += (f'; {new_faults} faults, {new_rejections} refused samples since the '
+                            'last report')
         status = convert.diagnostic_status(f'{self.get_name()}: control loop',
                                            self.get_fully_qualified_name(), level, message,
                                            values)
         array = DiagnosticArray(status=[status])
-        array.header.stamp = convert.ns_to_stamp(now_ns)
+        array.header.stamp = convert.ns_to_stamp(stamp_ns)
         self._diag_pub.publish(array)
 
     def destroy_node(self) -> None:
@@ -315,10 +545,7 @@ class _TickStats:
     def __init__(self):
         self.ticks = 0
         self.last_tick_ns: int | None = None
-        self.faults: dict[str, int] = {}
-        self.tick_faults: list[str] = []  # the faults of the last tick
-        self.faults_total = 0
-        self.last_fault = ''
+        self.new_faults = 0   # fault onsets since the last periodic report
         self.solve_last_s = 0.0
         self.solve_max_s = 0.0
         self.last_status = ''
@@ -326,19 +553,10 @@ class _TickStats:
         self._solves = 0
         self._period_ticks = 0
         self._period_start_ns: int | None = None
-        self._period_faults = 0
-        self._reported_rejections = 0
 
     def begin_tick(self, t_ns: int) -> None:
         self.ticks += 1
         self.last_tick_ns = t_ns
-        self.tick_faults = []
-
-    def fault(self, kind: str, detail: str) -> None:
-        self.tick_faults.append(kind)
-        self.faults[kind] = self.faults.get(kind, 0) + 1
-        self.faults_total += 1
-        self.last_fault = f'{kind}: {detail}'
 
     def solve(self, solve_time_s: float, status: str) -> None:
         self.solve_last_s = solve_time_s
@@ -357,13 +575,6 @@ class _TickStats:
         if start_ns is None or self.last_tick_ns is None or self.last_tick_ns <= start_ns:
             return 0.0
         return (self.ticks - start_ticks) / ((self.last_tick_ns - start_ns) * 1e-9)
-
-    def take_period(self, rejections_total: int) -> tuple[int, int]:
-        """New faults and new refused samples since the last report."""
-        faults = self.faults_total - self._period_faults
-        rejections = rejections_total - self._reported_rejections
-        self._period_faults, self._reported_rejections = self.faults_total, rejections_total
-        return faults, rejections
 
 
 def main(args=None) -> int:

@@ -93,6 +93,7 @@ How to integrate (controller node)
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import types
@@ -575,6 +576,18 @@ class Supervisor:
         self._consecutive_failures = 0
         self._latched = False
         self._shadow_good = 0
+
+    def set_voltage_limit(self, voltage_limit_v: float) -> None:
+        """Change the output bound (the controller's ``voltage_limit_v`` was changed).
+
+        Raises
+        ------
+        ValueError
+            If it is not a finite number > 0.
+        """
+        limit = _positive(voltage_limit_v, 'voltage_limit_v')
+        self.config = dataclasses.replace(self.config, voltage_limit_v=limit)
+        self._limit = limit
 
     # -- time --
 

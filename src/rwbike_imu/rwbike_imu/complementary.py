@@ -38,6 +38,12 @@ accelerometer reads ``(0, g sin θ, g cos θ)``.
   accelerometer too far from g to initialise from. A stamp more than ``max_gap_s`` after the
   previous sample re-initialises the roll from the accelerometer (counted in
   :attr:`ComplementaryFilter.reinitialisations`).
+- **Time restarts**: a stamp more than ``stamp_reset_s`` *before* the previous sample (a bag
+  replayed with ``--loop``, a simulation started again) is not an error: the filter resets
+  to its initial state (:meth:`ComplementaryFilter.reset`; counted in
+  :attr:`ComplementaryFilter.resets`) and starts again from that sample, so a replayed run
+  is filtered exactly as the first time. A smaller step back is an out-of-order sample and
+  refused.
 """
 
 from __future__ import annotations
@@ -100,6 +106,9 @@ class FilterConfig:
     max_accel_m_s2, max_gyro_rad_s : float
         Readings beyond these (per axis) are rejected as absurd; defaults are the largest
         full scales of an LSM303/L3GD20-class part (16 g, 2000 °/s).
+    stamp_reset_s : float
+        A stamp more than this before the previous sample restarts the filter (s), > 0;
+        the default 1 s is the supervisor's ``stamp_reset_s`` too.
     """
 
     time_constant_s: float = 1.0
@@ -115,11 +124,12 @@ class FilterConfig:
     max_gap_s: float = 0.1
     max_accel_m_s2: float = 16 * 9.81
     max_gyro_rad_s: float = math.radians(2000.0)
+    stamp_reset_s: float = 1.0
 
     def __post_init__(self):
         positive = ('time_constant_s', 'gravity_m_s2', 'bias_time_constant_s',
                     'rest_gyro_threshold_rad_s', 'rest_accel_threshold_m_s2', 'max_gap_s',
-                    'max_accel_m_s2', 'max_gyro_rad_s')
+                    'max_accel_m_s2', 'max_gyro_rad_s', 'stamp_reset_s')
         for name in positive:
             v = getattr(self, name)
             if not _is_number(v) or not math.isfinite(v) or v <= 0:
@@ -198,7 +208,13 @@ class ComplementaryFilter:
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.accepted = 0
         self.reinitialisations = 0
+        #: Restarts of time (a stamp more than ``stamp_reset_s`` back), each a :meth:`reset`.
+        self.resets = 0
         self.last_rejection = ''
+        self._start()
+
+    def _start(self) -> None:
+        """The estimation state of a filter that has seen no sample (counters apart)."""
         self._bias = np.array([self._config.initial_gyro_bias_rad_s, 0.0, 0.0])
         self._roll: float | None = None
         self._t_ns: int | None = None
@@ -207,6 +223,13 @@ class ComplementaryFilter:
         self.calibration = Calibration()
         self._cal_start_ns: int | None = None
         self._cal_sums: dict[str, np.ndarray | float] = {}
+
+    def reset(self) -> None:
+        """Forget everything learnt (roll, bias, calibration, last stamp); keep the counts.
+
+        The next sample is treated as the first one, with the current settings.
+        """
+        self._start()
 
     # --- settings and state -----------------------------------------------------------------
 
@@ -289,6 +312,9 @@ class ComplementaryFilter:
                          f'sample beyond the sensor range (±{cfg.max_accel_m_s2:g} m/s², '
                          f'±{cfg.max_gyro_rad_s:g} rad/s): accel {a.tolist()}, '
                          f'gyro {w.tolist()}')
+        if self._t_ns is not None and (self._t_ns - t) * 1e-9 > cfg.stamp_reset_s:
+            self.resets += 1   # time restarted (a looped replay): start again from here
+            self.reset()
         if self._t_ns is not None and t <= self._t_ns:
             self._reject('stamp_not_increasing',
                          f'stamp {t} ns is not after the previous sample ({self._t_ns} ns)')

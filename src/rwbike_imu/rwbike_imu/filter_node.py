@@ -8,6 +8,12 @@ one output per accepted input. The algorithm is :mod:`rwbike_imu.complementary`.
   keeps running — when they are not finite, beyond the sensor's range, not after the
   previous stamp, unusable to initialise from, or in another frame than
   ``expected_frame_id`` (default ``imu_link``; empty accepts any frame).
+- A stamp more than ``stamp_reset_s`` (default 1 s) before the previous one is a restart of
+  time (a bag replayed with ``--loop``): the filter resets and starts again from that
+  sample (``resets`` in ``/diagnostics``, logged once per reset).
+- Nothing non-finite is ever published: an estimate that is not finite (the core rules it
+  out for accepted samples; this is the last guard) is dropped and counted
+  (``dropped_non_finite_output``).
 - During the start-up calibration (``calibration_duration_s``, default 1 s) the filter
   already publishes its running estimate, marked not yet valid by
   ``orientation_covariance[0] =`` :data:`CALIBRATING_ROLL_VARIANCE_RAD2`; afterwards it is
@@ -22,6 +28,7 @@ one output per accepted input. The algorithm is :mod:`rwbike_imu.complementary`.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -68,6 +75,9 @@ _DESCRIPTIONS = {
                        (0.0, 10000.0), True),
     'max_gyro_rad_s': ('Readings beyond this (per axis) are absurd and refused (rad/s)',
                        (0.0, 1000.0), True),
+    'stamp_reset_s': ('A stamp more than this before the previous sample is a restart of '
+                      'time (looped replay): the filter resets and starts again from it (s); '
+                      'a smaller step back is refused', (0.0, 3600.0), True),
 }
 _CONFIG_FIELDS = [f.name for f in dataclasses.fields(FilterConfig)]
 
@@ -102,6 +112,7 @@ class FilterNode(Node):
         self.expected_frame_id = values['expected_frame_id']
         self.roll_variance = values['roll_variance_rad2']
         self.wrong_frame = 0
+        self.non_finite_output = 0
         self._rejected_at_last_diag = 0
 
         self._pub = self.create_publisher(Imu, contract.IMU_TOPIC, contract.STREAM_QOS)
@@ -141,12 +152,23 @@ class FilterNode(Node):
                                       throttle_duration_sec=1.0)
             return
         a, w = msg.linear_acceleration, msg.angular_velocity
+        resets = self.filter.resets
         try:
             est = self.filter.update(convert.stamp_to_ns(msg.header.stamp),
                                      (a.x, a.y, a.z), (w.x, w.y, w.z))
         except RejectedSampleError as err:
             self.get_logger().warning(f'sample refused ({err.reason}): {err}',
                                       throttle_duration_sec=1.0)
+            return
+        finally:
+            if self.filter.resets != resets:
+                self.get_logger().info(
+                    f'time went back to {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
+                    f's: filter reset ({self.filter.resets} so far)')
+        if not (math.isfinite(est.roll) and math.isfinite(est.roll_rate)):
+            self.non_finite_output += 1
+            self.get_logger().error(f'estimate not finite, not published: {est}',
+                                    throttle_duration_sec=1.0)
             return
         variance = self.roll_variance if est.calibrated else CALIBRATING_ROLL_VARIANCE_RAD2
         self._pub.publish(convert.roll_imu(est.roll, est.roll_rate, est.stamp_ns, frame,
@@ -171,7 +193,8 @@ class FilterNode(Node):
         values.update({f'rejected_{reason}': f.rejected[reason] for reason in REJECT_REASONS})
         bias = f.gyro_bias
         values.update({
-            'reinitialisations': f.reinitialisations,
+            'reinitialisations': f.reinitialisations, 'resets': f.resets,
+            'dropped_non_finite_output': self.non_finite_output,
             'gyro_bias_x_rad_s': float(bias[0]), 'gyro_bias_y_rad_s': float(bias[1]),
             'gyro_bias_z_rad_s': float(bias[2]),
             'calibration': f.calibration.state, 'calibration_samples': f.calibration.samples,

@@ -43,10 +43,14 @@ def s_to_ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
 
+class NonFiniteError(ValueError):
+    """A message could not be converted because a value in it is NaN or infinite."""
+
+
 def _finite(values, what: str) -> None:
     for v in values:
         if not math.isfinite(v):
-            raise ValueError(f'{what} is not finite: {list(values)}')
+            raise NonFiniteError(f'{what} is not finite: {list(values)}')
 
 
 # --- full state: state/true and state/estimate -----------------------------------------------

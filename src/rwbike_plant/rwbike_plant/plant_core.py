@@ -14,8 +14,9 @@ instants, push start/end) and samples the sensors on their grids. Two drivers si
   give the same samples.
 - :class:`RealtimePlant` — the plant follows a clock it is given (the wall clock in the
   node): ``tick(now_ns)`` integrates up to ``now_ns`` and returns the samples that fell
-  due; the newest command is held; a watchdog applies 0 V when no command came for
-  ``command_timeout_s``.
+  due; the newest command is held; the command watchdog
+  (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V from the instant no command
+  has come for ``command_timeout_s``.
 
 Times are integer nanoseconds (compared for equality); the sample grid of each stream is
 ``start + n · period`` with ``period = round(1e9 / rate_hz)`` ns.
@@ -31,6 +32,7 @@ import numpy as np
 from rwbike_plant import model
 from rwbike_plant.model import BikeParameters
 from rwbike_plant.sensors import EncoderModel, EncoderSample, ImuModel, ImuSample
+from rwbike_plant.watchdog import CommandWatchdog
 
 #: Names of the sample streams, in the order their samples are published at one instant.
 STREAMS = ('imu', 'encoder', 'truth')
@@ -167,6 +169,21 @@ class PlantCore:
     def pushes(self) -> tuple[Push, ...]:
         """Pushes not yet over."""
         return tuple(self._pushes)
+
+    def reset_state(self, state) -> None:
+        """Put the bike into ``state`` now (a hand setting it upright): time goes on.
+
+        Pending pushes are dropped and the encoder forgets its previous reading (the speed
+        of its next sample is not a difference across the jump). The held command stays.
+
+        Raises
+        ------
+        ValueError
+            If ``state`` is not 4 finite numbers.
+        """
+        self._x = model.check_state(state, 'state').copy()
+        self._pushes = []
+        self.encoder.restart()
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -364,21 +381,44 @@ class RealtimePlant:
     def __init__(self, core: PlantCore, command_timeout_s: float = 0.1,
                  max_catch_up_s: float = 0.5, duration_s: float = 0.0):
         self.core = core
-        self.command_timeout_s = float(command_timeout_s)
-        if not math.isfinite(self.command_timeout_s) or self.command_timeout_s < 0:
-            raise ValueError(f'command_timeout_s must be a finite number >= 0, got '
-                             f'{command_timeout_s!r}')
+        #: The command watchdog (the core clips the voltage itself, so no limit here).
+        self.watchdog = CommandWatchdog(command_timeout_s)
         self.max_catch_up_ns = int(round(model.check_positive(max_catch_up_s,
                                                               'max_catch_up_s') * 1e9))
         self.t0_ns = core.t_ns
         self.end_ns = None if duration_s == 0 else self.t0_ns + int(round(duration_s * 1e9))
-        self.last_command_ns: int | None = None
         core.forced_zero = True  # no command yet
+
+    @property
+    def command_timeout_s(self) -> float:
+        """The watchdog's timeout (s); 0 disables it. Settable (validated)."""
+        return self.watchdog.command_timeout_s
+
+    @command_timeout_s.setter
+    def command_timeout_s(self, value: float) -> None:
+        self.watchdog.set_timeout(value)
+
+    @property
+    def last_command_ns(self) -> int | None:
+        """When the newest accepted command was applied (ns); None before the first."""
+        return self.watchdog.last_command_ns
 
     @property
     def watchdog_active(self) -> bool:
         """True while the motor gets 0 V for want of a recent command."""
         return self.core.forced_zero
+
+    def watchdog_status(self):
+        """The watchdog's :class:`~rwbike_plant.watchdog.WatchdogStatus` at the plant's time."""
+        status = self.watchdog.status(self.core.t_ns)
+        self._sync()
+        return status
+
+    def _sync(self) -> None:
+        # The core applies 0 V before the first command and while the watchdog is tripped.
+        wd = self.watchdog
+        self.core.forced_zero = wd.last_command_ns is None or wd.tripped
+        self.core.counters.watchdog_trips = wd.trips
 
     @property
     def finished(self) -> bool:
@@ -397,11 +437,12 @@ class RealtimePlant:
         if now_ns - self.core.t_ns > self.max_catch_up_ns:
             self.core.skip_to(now_ns - self.max_catch_up_ns)
         out = []
-        deadline = self._watchdog_deadline()
+        deadline = self.watchdog.deadline_ns()
         if deadline is not None and deadline <= now_ns:
+            # Integrate with the held command up to the deadline, 0 V from there on.
             out += self.core.advance(max(deadline, self.core.t_ns))
-            self.core.forced_zero = True
-            self.core.counters.watchdog_trips += 1
+            self.watchdog.output(max(deadline, self.core.t_ns))
+            self._sync()
         out += self.core.advance(now_ns)
         return out
 
@@ -416,8 +457,8 @@ class RealtimePlant:
             self.core.command(voltage)
         except ValueError:
             return out
-        self.last_command_ns = max(int(now_ns), self.core.t_ns)
-        self.core.forced_zero = False
+        self.watchdog.command(self.core.commanded_v, max(int(now_ns), self.core.t_ns))
+        self._sync()
         return out
 
     def push(self, torque_nm: float, start_ns: int | None, now_ns: int) -> list[Samples]:
@@ -431,8 +472,3 @@ class RealtimePlant:
         out = self.tick(now_ns)
         self.core.push(torque_nm, start_ns)
         return out
-
-    def _watchdog_deadline(self) -> int | None:
-        if self.command_timeout_s == 0 or self.last_command_ns is None or self.core.forced_zero:
-            return None
-        return self.last_command_ns + int(round(self.command_timeout_s * 1e9))

@@ -184,6 +184,10 @@ class EncoderModel:
         self.nominal_period_s = float(nominal_period_s)
         self._last: tuple[int, int] | None = None  # (stamp_ns, count)
 
+    def restart(self) -> None:
+        """Forget the previous reading: the next speed is not a difference across a jump."""
+        self._last = None
+
     def count(self, angle: float) -> int:
         """Encoder count for the wheel angle ``angle`` (rad)."""
         return int(math.floor(angle / self.resolution_rad + 0.5))

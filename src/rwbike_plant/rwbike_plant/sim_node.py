@@ -8,8 +8,14 @@ pushes from ``disturbance/push`` (``convert.push_msg``: ``torque.x`` in N m, sta
 header stamp or on receipt, lasting ``push_duration_s``).
 
 ``mode:=realtime`` (default): the model follows the wall clock; a steady timer at the IMU
-rate integrates the elapsed time, a command is applied from its receipt, and a watchdog
-applies 0 V when no command came for ``command_timeout_s``.
+rate integrates the elapsed time, a command is applied from its receipt, and the command
+watchdog (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V from the instant no
+command has come for ``command_timeout_s`` (default 0.1 s) until the next one; the
+diagnostics say so (``watchdog_active``, the plant-clock times ``last_command_time_s`` and
+``watchdog_tripped_at_s``). With
+``hold_until_controller:=true`` the bike is held still at its initial state until the
+controller is on the graph (as in lockstep, ``wait_for``), then let go: without it, a bike
+started tilted falls before the controller has even been discovered.
 
 ``mode:=lockstep``: the plant owns time and publishes ``/clock`` (docs/architecture.md): it
 waits for the controller on the graph (``wait_for``), publishes the samples stamped ``t_k``
@@ -18,6 +24,10 @@ wall time), integrates the period publishing the samples inside it (each followe
 ``/clock``), and repeats; ``duration_s > 0`` ends the run cleanly after that much simulated
 time. Every stream has a sample at each period boundary. A push in lockstep starts at the
 period integrated next (or at its stamp, if later).
+
+The ``~/reset`` service (``std_srvs/Trigger``) puts the bike back into its initial state
+(``initial_*`` parameters) at the current time, as a hand setting it upright: time goes on,
+pending pushes are dropped. In lockstep it takes effect from the period integrated next.
 
 Design: everything runs in callbacks of one single-threaded executor on the main thread —
 steady-clock timers (immune to ``use_sim_time``: the plant drives sim time, it must not wait
@@ -30,10 +40,11 @@ process exits with status 0.
 
 Parameters are declared with descriptors (``ros2 param describe plant <name>``). Read-only
 at run time: ``mode``, ``preset``, the initial state, the rates, the physics step, the
-lockstep timing, ``duration_s``, ``noise_seed``, ``encoder_counts_per_rev``, ``wait_for``
-and ``diagnostics_period_s``. Changeable at run time (validated first, applied from the next
-integration step): the model parameters, ``supply_voltage_v``, ``push_duration_s``,
-``command_timeout_s`` and the IMU's height, bias and noise.
+lockstep timing, ``duration_s``, ``noise_seed``, ``encoder_counts_per_rev``, ``wait_for``,
+``hold_until_controller`` and ``diagnostics_period_s``. Changeable at run time (validated
+first, applied from the next integration step): the model parameters,
+``supply_voltage_v``, ``push_duration_s``, ``command_timeout_s`` and the IMU's height, bias
+and noise.
 """
 
 from __future__ import annotations
@@ -55,6 +66,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from rwbike_msgs_py import contract, convert, params, shutdown
 from rwbike_plant import model, sensors
@@ -132,6 +144,8 @@ class PlantNode(Node):
                                        nominal_period_s=1.0 / p['encoder_rate_hz'])
         x0 = [math.radians(p['initial_tilt_deg']), p['initial_tilt_rate_rad_s'],
               p['initial_wheel_angle_rad'], p['initial_wheel_speed_rad_s']]
+        self._initial_state = x0
+        self.resets = 0
         if self.mode == 'lockstep':
             start_ns = convert.s_to_ns(p['start_time_s'])
         else:
@@ -166,11 +180,17 @@ class PlantNode(Node):
                                                      self._on_voltage, contract.COMMAND_QOS)
         self.create_subscription(WrenchStamped, contract.DISTURBANCE_TOPIC, self._on_push,
                                  contract.STREAM_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         #: Done when a run with ``duration_s > 0`` is over; ``main`` spins until then.
         self.finished = Future()
-        self.phase = 'waiting for controller' if self.mode == 'lockstep' else 'running'
+        # Realtime with hold_until_controller: the bike is held still (a hand on it) until
+        # the controller is on the graph, then let go.
+        self._hold = self.mode == 'realtime' and p['hold_until_controller']
+        self._duration_s = p['duration_s']
+        self.phase = ('waiting for controller' if self.mode == 'lockstep' or self._hold
+                      else 'running')
         self.commands_ignored = 0
         self._matched_since: float | None = None
         self._clock_ns: int | None = None
@@ -181,7 +201,8 @@ class PlantNode(Node):
         if self.mode == 'lockstep':
             self.create_timer(CLOCK_REPUBLISH_S, self._on_lockstep_timer, clock=self._steady)
         else:
-            self._publish(self.realtime.start())
+            if not self._hold:
+                self._publish(self.realtime.start())
             self.create_timer(1.0 / p['imu_rate_hz'], self._on_realtime_timer,
                               clock=self._steady)
         self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
@@ -263,6 +284,10 @@ class PlantNode(Node):
                   choices=WAIT_FOR, read_only=True)
         r.declare('diagnostics_period_s', 1.0, 'Period of /diagnostics (wall clock, s)',
                   range=(0.05, 60.0), read_only=True)
+        r.declare('hold_until_controller', False, 'Realtime: hold the bike still at its '
+                  'initial state (as a hand would, no samples published) until the '
+                  'controller is on the graph (wait_for), then let go; duration_s counts from '
+                  'then and skipped_s includes the hold', read_only=True)
 
     def _apply_parameters(self, changed) -> None:
         values = params.changed(changed)
@@ -323,14 +348,19 @@ class PlantNode(Node):
                and self.count_subscribers(contract.IMU_TOPIC) >= 1)
         return {'ideal': ideal, 'imu': imu, 'auto': ideal or imu}[self._wait_for]
 
+    def _controller_settled(self, now: float) -> bool:
+        """Whether the controller has been on the graph for ``SETTLE_S`` (wall clock)."""
+        if not self._controller_present():
+            self._matched_since = None
+            return False
+        if self._matched_since is None:
+            self._matched_since = now
+        return now - self._matched_since >= SETTLE_S
+
     def _on_lockstep_timer(self) -> None:
         now = time.monotonic()
         if self.phase == 'waiting for controller':
-            if not self._controller_present():
-                self._matched_since = None
-            elif self._matched_since is None:
-                self._matched_since = now
-            elif now - self._matched_since >= SETTLE_S:
+            if self._controller_settled(now):
                 self.phase = 'running'
                 self._publish(self.lockstep.start())
         elif self.phase == 'running' and now - self._last_clock_wall >= CLOCK_REPUBLISH_S:
@@ -356,6 +386,13 @@ class PlantNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _on_realtime_timer(self) -> None:
+        if self.phase == 'waiting for controller' and self._controller_settled(time.monotonic()):
+            # Let go of the held bike: time restarts now, from the initial state.
+            self.core.skip_to(self._now_ns())
+            self.realtime = RealtimePlant(self.core, self.realtime.command_timeout_s,
+                                          MAX_CATCH_UP_S, self._duration_s)
+            self.phase = 'running'
+            self._publish(self.realtime.start())
         if self.phase != 'running':
             return
         for s in self.realtime.tick(self._now_ns()):
@@ -378,6 +415,23 @@ class PlantNode(Node):
         if self.core.counters.commands_rejected > rejected:
             self.get_logger().warning(f'command refused: {self.core.counters.last_rejection}',
                                       throttle_duration_sec=1.0)
+
+    def _on_reset(self, request, response):
+        """``~/reset``: the initial state from now on (time goes on)."""
+        if self.phase == 'finished':
+            response.success, response.message = False, 'refused: the run is over'
+            return response
+        if self.realtime is not None and self.phase == 'running':
+            for s in self.realtime.tick(self._now_ns()):
+                self._publish(s)
+        self.core.reset_state(self._initial_state)
+        self.resets += 1
+        tilt_deg = math.degrees(self._initial_state[0])
+        response.success = True
+        response.message = (f'reset to the initial state (tilt {tilt_deg:g} deg) at t = '
+                            f'{self.core.t_ns * 1e-9:.3f} s')
+        self.get_logger().info(response.message)
+        return response
 
     def _on_push(self, msg: WrenchStamped) -> None:
         try:
@@ -422,14 +476,14 @@ class PlantNode(Node):
         self._diag_last = (now, self.core.t_ns)
         c = self.core.counters
         x = self.core.state
+        status = self.realtime.watchdog_status() if self.realtime is not None else None
         watchdog = self.realtime is not None and self.realtime.watchdog_active
         level, message = 'OK', self.phase
         if self.mode == 'lockstep' and self.phase == 'running':
             message = f'running, waiting for the command at t = {self.core.t_ns * 1e-9:.3f} s'
-        if watchdog and self.realtime.last_command_ns is not None:
+        if watchdog and status.tripped:
             level = 'WARN'
-            message = (f'watchdog: no command for {self.realtime.command_timeout_s:g} s, '
-                       '0 V applied')
+            message = status.message
         elif watchdog:
             message = 'running, no command yet (0 V applied)'
         values = {
@@ -451,9 +505,14 @@ class PlantNode(Node):
         }
         if self.lockstep is not None:
             values['period'] = self.lockstep.k
-        status = convert.diagnostic_status(f'{self.get_name()}: simulated plant', 'rwbike_sim',
-                                           level, message, values)
-        array = DiagnosticArray(status=[status])
+        else:
+            wd = status.values()
+            values.update({k: wd[k] for k in ('watchdog_timeout_s', 'command_age_s',
+                                              'last_command_time_s', 'watchdog_tripped_at_s')})
+        values['resets'] = self.resets
+        diag = convert.diagnostic_status(f'{self.get_name()}: simulated plant', 'rwbike_sim',
+                                         level, message, values)
+        array = DiagnosticArray(status=[diag])
         array.header.stamp = convert.ns_to_stamp(self.core.t_ns)
         self._diag_pub.publish(array)
 

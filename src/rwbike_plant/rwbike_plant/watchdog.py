@@ -48,6 +48,11 @@ class WatchdogStatus:
         How many times the commands stopped for longer than the timeout.
     accepted, rejected, clipped : int
         Commands accepted, refused (not finite), and clipped to the voltage limit.
+    last_command_ns : int or None
+        When the newest accepted command arrived (ns, the driver's clock); None before it.
+    tripped_at_ns : int or None
+        When the last trip took effect (ns): the newest command's time plus the timeout
+        (or the instant the clock was seen to go back); None before the first trip.
     """
 
     voltage: float
@@ -59,6 +64,8 @@ class WatchdogStatus:
     accepted: int
     rejected: int
     clipped: int
+    last_command_ns: int | None = None
+    tripped_at_ns: int | None = None
 
     @property
     def level(self) -> str:
@@ -86,7 +93,18 @@ class WatchdogStatus:
             'commands_accepted': self.accepted,
             'commands_rejected': self.rejected,
             'commands_clipped': self.clipped,
+            'last_command_time_s': _seconds(self.last_command_ns),
+            'watchdog_tripped_at_s': _seconds(self.tripped_at_ns),
         }
+
+
+def _seconds(t_ns: int | None) -> str:
+    # Exact, as text: on a realtime clock these are epoch times (1.7e9 s), which a float
+    # holds only to about 0.2 us.
+    if t_ns is None:
+        return ''
+    sign, t_ns = ('-', -int(t_ns)) if t_ns < 0 else ('', int(t_ns))
+    return f'{sign}{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}'
 
 
 class CommandWatchdog:
@@ -122,6 +140,7 @@ class CommandWatchdog:
         self._last_ns: int | None = None
         self._tripped = False
         self._trips = 0
+        self._tripped_at_ns: int | None = None
         self._accepted = 0
         self._rejected = 0
         self._clipped = 0
@@ -184,6 +203,7 @@ class CommandWatchdog:
         if late or (self._last_ns is not None and not self._tripped and now_ns < self._last_ns):
             self._tripped = True
             self._trips += 1
+            self._tripped_at_ns = deadline if late else now_ns
 
     def output(self, now_ns: int) -> float:
         """The voltage to apply at ``now_ns`` (V): the held command, or 0 V."""
@@ -199,7 +219,28 @@ class CommandWatchdog:
         return WatchdogStatus(
             voltage=voltage, tripped=self._tripped, commanded=self._last_ns is not None,
             command_age_s=age, timeout_s=self.command_timeout_s, trips=self._trips,
-            accepted=self._accepted, rejected=self._rejected, clipped=self._clipped)
+            accepted=self._accepted, rejected=self._rejected, clipped=self._clipped,
+            last_command_ns=self._last_ns, tripped_at_ns=self._tripped_at_ns)
+
+    @property
+    def last_command_ns(self) -> int | None:
+        """When the newest accepted command arrived (ns); None before the first."""
+        return self._last_ns
+
+    @property
+    def tripped(self) -> bool:
+        """True while 0 V is applied because the commands stopped (as of the last query)."""
+        return self._tripped
+
+    @property
+    def trips(self) -> int:
+        """How many times the commands stopped for longer than the timeout."""
+        return self._trips
+
+    @property
+    def tripped_at_ns(self) -> int | None:
+        """When the last trip took effect (ns); None before the first trip."""
+        return self._tripped_at_ns
 
 
 def _timeout(value) -> float:
