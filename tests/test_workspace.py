@@ -7,7 +7,6 @@ import subprocess
 
 import pytest
 from catkin_pkg.package import parse_package
-
 from support import WORKSPACE, executable
 
 PACKAGES = ('rwbike_msgs_py', 'rwbike_plant', 'rwbike_imu', 'rwbike_control', 'rwbike_bringup')
