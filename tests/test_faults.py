@@ -692,7 +692,8 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     def kill_recorder():
         if killed or not obs.truth:
             return
-        on_disk = scan_mcap(mcap_file) if mcap_file.exists() else None
+        on_disk = scan_mcap(mcap_file) if mcap_file.exists() and \
+            mcap_file.stat().st_size else None
         if on_disk is None or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
                                                           0) < 100:
             return
@@ -731,15 +732,16 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     # Every flushed chunk is kept (at least what was on disk just before the kill): only
     # the chunk in memory (at most --max-chunk-duration of messages) or one being written
     # when the kill came can be lost.
-    assert report.message_count >= killed['flushed'] > 0
-    assert killed['at_ns'] < START_NS + int(duration * 1e9)        # it was mid-run
-    assert all(p.reason == 'truncated' for p in report.lost) and len(report.lost) <= 1
-    assert len(summary.chunk_indexes) >= 2
+    what = (killed, report.as_dict())
+    assert report.message_count >= killed['flushed'] > 0, what
+    assert killed['at_ns'] < START_NS + int(duration * 1e9), what     # it was mid-run
+    assert all(p.reason == 'truncated' for p in report.lost) and len(report.lost) <= 1, what
+    assert len(summary.chunk_indexes) >= 2, what
     # What was kept is, topic by topic, the run from its first message with no gap.
     for topic in compared:
         in_bag = [d for t, d in via_mcap if t == _abs(topic)]
-        assert 0 < len(in_bag) <= len(obs.raw[topic])
-        assert in_bag == obs.raw[topic][:len(in_bag)], topic
+        assert 0 < len(in_bag) <= len(obs.raw[topic]), (topic, len(in_bag), what)
+        assert in_bag == obs.raw[topic][:len(in_bag)], (topic, what)
     analysis = _rwbike('analyze', run.bag_dir, '--json')
     assert analysis.returncode == 0, analysis.stderr
 
