@@ -625,6 +625,7 @@ def test_push_beyond_recovery_is_fallen_at_zero_volts_and_rearms_once_upright(
         run.start()
         ros_node.spin_until(lambda: obs.truth and push_pub.get_subscription_count() >= 1,
                             timeout=WAIT_S, what='the run and the push subscription')
+        ros_node.spin_for(0.5)   # the plant's reader matches a moment after the writer does
         push_pub.publish(convert.push_msg(40.0, START_NS + 500_000_000))   # a hard kick
 
         def fallen():

@@ -360,6 +360,9 @@ def test_push_is_recovered(tmp_path, ros_node, strategy):
     def push(obs):  # before t_0, stamped with the simulated time it must start at
         ros_node.spin_until(lambda: pub.get_subscription_count() >= 1, timeout=WAIT_S,
                             what='the plant subscribed to the push topic')
+        # The writer sees the match a moment before the plant's reader does; a sample sent
+        # in between is dropped (seen here once in ~30 runs): let both ends match first.
+        ros_node.spin_for(0.5)
         pub.publish(convert.push_msg(PUSH_TORQUE_NM, convert.s_to_ns(START_TIME_S + PUSH_AT_S)))
         ros_node.spin_for(0.2)
 
