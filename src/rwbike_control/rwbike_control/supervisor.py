@@ -110,6 +110,7 @@ from rwbike_control.strategies.base import (
     Strategy,
 )
 from rwbike_control.strategies.lqr import LqrStrategy
+from rwbike_plant.model import check_positive
 
 # --- input sources and rejection reasons ---------------------------------------------------
 
@@ -236,16 +237,6 @@ def _ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
 
-def _positive(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a number > 0, got {value!r}') from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-    return v
-
-
 def _count(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
@@ -320,7 +311,7 @@ class SupervisorConfig:
         for name in ('control_period_s', 'voltage_limit_v', 'arm_tilt_limit_deg',
                      'recoverable_tilt_deg', 'stale_timeout_s', 'fall_tilt_limit_deg',
                      'fall_time_s', 'stamp_reset_s'):
-            object.__setattr__(self, name, _positive(getattr(self, name), name))
+            object.__setattr__(self, name, check_positive(getattr(self, name), name))
         if not isinstance(self.auto_arm, (bool, np.bool_)):
             raise ValueError(f'auto_arm must be true or false, got {self.auto_arm!r}')
         object.__setattr__(self, 'auto_arm', bool(self.auto_arm))
@@ -332,7 +323,7 @@ class SupervisorConfig:
                                  f'fall_tilt_limit_deg ({self.fall_tilt_limit_deg})')
         budget = self.solve_budget_s
         budget = 0.7 * self.control_period_s if budget is None else \
-            _positive(budget, 'solve_budget_s')
+            check_positive(budget, 'solve_budget_s')
         object.__setattr__(self, 'solve_budget_s', budget)
         object.__setattr__(self, 'latch_after_failures',
                            _count(self.latch_after_failures, 'latch_after_failures'))
@@ -585,7 +576,7 @@ class Supervisor:
         ValueError
             If it is not a finite number > 0.
         """
-        limit = _positive(voltage_limit_v, 'voltage_limit_v')
+        limit = check_positive(voltage_limit_v, 'voltage_limit_v')
         self.config = dataclasses.replace(self.config, voltage_limit_v=limit)
         self._limit = limit
 
@@ -990,7 +981,7 @@ class BurstLog:
     """
 
     def __init__(self, quiet_s: float = 1.0):
-        self.quiet_s = _positive(quiet_s, 'quiet_s')
+        self.quiet_s = check_positive(quiet_s, 'quiet_s')
         self._bursts: dict[str, list[float]] = {}   # key -> [first_s, last_s, count]
         self._ended: list[BurstSummary] = []
 
