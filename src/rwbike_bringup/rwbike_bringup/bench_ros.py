@@ -557,25 +557,18 @@ def _sleep_loop(period_s: float, stop: list) -> list[int]:
 
 def _timer_loop(period_s: float) -> list[int]:
     """An rclpy timer at ``period_s`` on a single-threaded executor; callback stamps."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
-    from rwbike_msgs_py import shutdown
+    from rwbike_msgs_py import entry
 
     stamps: list[int] = []
-    shutdown.init()
-    node = None
-    try:
+
+    def make_node() -> Node:
         node = Node('bench_reference_timer')
         node.create_timer(period_s, lambda: stamps.append(time.time_ns()))
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        return node
+
+    entry.run_node(make_node)
     return stamps
 
 

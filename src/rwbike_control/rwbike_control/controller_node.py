@@ -40,17 +40,15 @@ import sys
 import time
 from functools import partial
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from rwbike_msgs_py import contract, convert, params, shutdown
+from rwbike_msgs_py import contract, convert, entry, params
 from rwbike_plant.model import PRESETS
 
 from . import supervisor as sup
@@ -578,27 +576,8 @@ class _TickStats:
 
 
 def main(args=None) -> int:
-    """Entry point of ``ros2 run rwbike_control controller``; returns the exit status.
-
-    Ctrl-C and SIGTERM end the spin between two callbacks (:mod:`rwbike_msgs_py.shutdown`):
-    exit status 0, no traceback. A refused start-up parameter: a one-line message, status 2.
-    """
-    shutdown.init(args)
-    node = None
-    try:
-        try:
-            node = ControllerNode()
-        except ValueError as exc:  # a start-up parameter was refused: say which
-            print(f'controller: error: {exc}', file=sys.stderr)
-            return 2
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """``ros2 run rwbike_control controller``: :func:`rwbike_msgs_py.entry.run_node`."""
+    return entry.run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':

@@ -30,11 +30,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
@@ -44,7 +41,7 @@ from rwbike_imu.complementary import (
     FilterConfig,
     RejectedSampleError,
 )
-from rwbike_msgs_py import contract, convert, params, shutdown
+from rwbike_msgs_py import contract, convert, entry, params
 
 #: Orientation variance published while the start-up calibration runs: "not yet valid".
 CALIBRATING_ROLL_VARIANCE_RAD2 = 1.0
@@ -210,24 +207,9 @@ class FilterNode(Node):
         self._diag_pub.publish(array)
 
 
-def main(args=None):
-    """Entry point of ``ros2 run rwbike_imu complementary_filter``; returns the exit status."""
-    shutdown.init(args)  # rclpy without its signal handlers: see rwbike_msgs_py.shutdown
-    node = None
-    try:
-        try:
-            node = FilterNode()
-        except ValueError as err:  # a refused start-up parameter: say which, no traceback
-            get_logger(contract.FILTER_NODE).fatal(str(err))
-            return 2
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def main(args=None) -> int:
+    """``ros2 run rwbike_imu complementary_filter``: :func:`rwbike_msgs_py.entry.run_node`."""
+    return entry.run_node(FilterNode, args)
 
 
 if __name__ == '__main__':

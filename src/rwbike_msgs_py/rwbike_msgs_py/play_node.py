@@ -8,25 +8,26 @@ Each message is published as the serialized bytes stored in the bag (``publish``
 published ``Δ / R`` after it. Every topic is published with a QoS built from the profiles
 recorded for it (:func:`rwbike_msgs_py.bag.playback_qos`). ``--clock`` publishes ``/clock``
 at HZ (default 40 Hz) with the bag's log time at the playback position, so nodes on sim
-time follow the bag; a ``/clock`` recorded in the bag is then not replayed.
+time follow the bag; a ``/clock`` recorded in the bag is then not replayed. Ctrl-C and SIGTERM
+stop it between two messages (exit 0).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
 
-import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from rwbike_msgs_py import bag, shutdown
+from rwbike_msgs_py import bag, entry, shutdown
 from rwbike_msgs_py.contract import CLOCK_QOS, CLOCK_TOPIC
 from rwbike_msgs_py.convert import ns_to_stamp
 from rwbike_msgs_py.record_node import message_class, qos_from_bag
@@ -206,44 +207,45 @@ def _select_topics(info: bag.BagInfo, wanted: list[str] | None, clock: bool) -> 
     return topics
 
 
+def open_player(args: argparse.Namespace) -> Player:
+    """The player of ``args.bag`` (:func:`build_parser`), the bag checked first.
+
+    Raises
+    ------
+    ValueError
+        If the bag cannot be played as asked (``BagError``, unknown message types).
+    """
+    info = bag.bag_info(args.bag)
+    topics = _select_topics(info, args.topics, args.clock is not None)
+    if args.start_offset * 1e9 > info.end_time_ns - info.start_time_ns:
+        raise bag.BagError(f'--start-offset {args.start_offset:g} s is beyond the end of '
+                           f'{info.path} ({info.duration_s:.3f} s long)')
+    return Player(info, topics, rate=args.rate, start_offset_s=args.start_offset,
+                  clock_hz=args.clock)
+
+
+def play(args: argparse.Namespace, node: Player, executor) -> None:
+    """Wait for subscribers if asked, play (again and again with ``--loop``), wait for acks.
+
+    A stop signal ends it between two messages (``ExternalShutdownException``).
+    """
+    if args.wait_for_subscribers > 0:
+        node.wait_for_subscribers(executor, args.wait_for_subscribers, args.min_subscribers)
+    node.get_logger().info(f'playing {node.info.path} at rate {node.rate:g}'
+                           f'{" in a loop" if args.loop else ""}: {", ".join(node.topics)}')
+    node.play_once(executor)
+    while args.loop:
+        node.play_once(executor)
+    node.wait_for_acks()
+    node.get_logger().info(f'published {node.published} messages from {node.info.path}')
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run rwbike_msgs_py play``."""
+    """``ros2 run rwbike_msgs_py play``: :func:`rwbike_msgs_py.entry.run_node`."""
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
-    try:
-        info = bag.bag_info(args.bag)
-        topics = _select_topics(info, args.topics, args.clock is not None)
-        if args.start_offset * 1e9 > info.end_time_ns - info.start_time_ns:
-            raise bag.BagError(f'--start-offset {args.start_offset:g} s is beyond the end of '
-                               f'{info.path} ({info.duration_s:.3f} s long)')
-    except ValueError as exc:  # BagError, and unknown message classes
-        print(f'play: error: {exc}', file=sys.stderr)
-        return 2
-
-    # Signals only set a flag that the playback loop checks (no exception mid-publish).
-    shutdown.init(argv)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = Player(info, topics, rate=args.rate, start_offset_s=args.start_offset,
-                      clock_hz=args.clock)
-        executor.add_node(node)
-        if args.wait_for_subscribers > 0:
-            node.wait_for_subscribers(executor, args.wait_for_subscribers,
-                                      args.min_subscribers)
-        node.play_once(executor)
-        while args.loop:
-            node.play_once(executor)
-        node.wait_for_acks()
-        node.get_logger().info(f'published {node.published} messages from {info.path}')
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return entry.run_node(functools.partial(open_player, args), argv,
+                          spin=functools.partial(play, args), prog='play')
 
 
 if __name__ == '__main__':

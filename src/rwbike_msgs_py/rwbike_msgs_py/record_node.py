@@ -25,10 +25,8 @@ import math
 import sys
 import time
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -48,7 +46,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from rwbike_msgs_py import bag, shutdown
+from rwbike_msgs_py import bag, entry
 
 #: History depth of the recorder's subscriptions: deep, so that a busy recorder queues.
 SUBSCRIPTION_DEPTH = 1000
@@ -250,6 +248,16 @@ class Recorder(Node):
         publish_ns = info.get('source_timestamp') or log_ns
         self.writer.write(topic, log_ns, data, publish_ns)
 
+    def destroy_node(self) -> None:
+        """Close the bag (``metadata.yaml``), log what it holds, destroy the node."""
+        try:
+            counts = self.writer.close()
+            per_topic = ', '.join(f'{topic}: {n}' for topic, n in sorted(counts.items()))
+            self.get_logger().info(f'wrote {sum(counts.values())} messages on {len(counts)} '
+                                   f'topics to {self.writer.path} ({per_topic})')
+        finally:
+            super().destroy_node()
+
     @property
     def skipped(self) -> dict[str, str]:
         """Topics not recorded, with the reason."""
@@ -300,8 +308,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def open_recorder(args: argparse.Namespace) -> Recorder:
+    """Create the bag ``args.output`` and the recorder writing it (:func:`build_parser`).
+
+    Raises
+    ------
+    rwbike_msgs_py.bag.BagError
+        If the bag cannot be created (it exists, it is not a bag, the disk refuses).
+    """
+    try:
+        writer = bag.BagWriter(args.output, max_chunk_duration_s=args.max_chunk_duration,
+                               chunk_size_bytes=args.max_chunk_size,
+                               compression=args.compression, overwrite=args.overwrite)
+    except OSError as exc:
+        raise bag.BagError(str(exc)) from None
+    try:
+        return Recorder(writer, None if args.all else args.topics,
+                        discovery_interval_s=args.discovery_interval,
+                        include_hidden=args.include_hidden, use_sim_time=args.use_sim_time)
+    except BaseException:
+        writer.close()
+        raise
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run rwbike_msgs_py record``."""
+    """``ros2 run rwbike_msgs_py record``: :func:`rwbike_msgs_py.entry.run_node`."""
     argv = list(sys.argv if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(remove_ros_args(argv)[1:])
@@ -309,39 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('name the topics to record, or pass --all')
     if args.all and args.topics:
         parser.error('pass either topics or --all, not both')
-    writer = node = None
-    counts: dict[str, int] = {}
-    try:
-        try:
-            writer = bag.BagWriter(args.output, max_chunk_duration_s=args.max_chunk_duration,
-                                   chunk_size_bytes=args.max_chunk_size,
-                                   compression=args.compression, overwrite=args.overwrite)
-        except (bag.BagError, OSError) as exc:
-            print(f'record: error: {exc}', file=sys.stderr)
-            return 2
-        # Signals only complete a future, between two callbacks: never in the middle of
-        # writing a message, and a second Ctrl-C cannot cut the closing of the bag short.
-        shutdown.init(argv)
-        node = Recorder(writer, None if args.all else args.topics,
-                        discovery_interval_s=args.discovery_interval,
-                        include_hidden=args.include_hidden, use_sim_time=args.use_sim_time)
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if writer is not None:
-            counts = writer.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if writer is None:
-        return 130  # interrupted before the bag existed
-    total = sum(counts.values())
-    print(f'record: wrote {total} messages on {len(counts)} topics to {args.output}',
-          flush=True)
-    for topic, n in sorted(counts.items()):
-        print(f'  {topic}: {n}', flush=True)
-    return 0
+    return entry.run_node(functools.partial(open_recorder, args), argv, prog='record')
 
 
 if __name__ == '__main__':

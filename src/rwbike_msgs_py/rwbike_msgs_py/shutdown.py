@@ -1,38 +1,16 @@
-"""A clean stop of a node process on Ctrl-C (SIGINT) and SIGTERM.
+"""Stop signals (SIGINT, SIGTERM) as a request served between callbacks, absorbed after.
 
-Why not rclpy's own handlers: ``rclpy.init()`` (7.1, Jazzy) installs C handlers for both
-signals (``SignalHandlerOptions.ALL``) that shut the context down *from a separate thread*
-and, for SIGINT, raise ``KeyboardInterrupt`` wherever the main thread happens to be. A
-callback running at that moment then fails — ``RCLError: publisher's context is invalid`` in
-``publish``, or ``RuntimeError`` when the interrupt lands inside a pybind11 call — and the
-process ends with a traceback and status 1 (about one stop in ten for a node that publishes
-at 200 Hz, measured here).
-
-Instead, a node's ``main`` calls :func:`init` (rclpy without its signal handlers) and
-:func:`stop_on_signals`: a signal only writes a byte to a pipe (Python's wake-up fd, done at
-C level at once), a small thread turns that into a guard-condition trigger, and the executor
-— on the main thread, between callbacks — completes a ``Future``. ``main`` spins until that
-future is done, so no callback is ever cut short and the context is shut down only in
-``finally``::
-
-    def main(args=None):
-        shutdown.init(args)
-        node = None
-        try:
-            node = MyNode()
-            rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-
-The exit status is then 0 for either signal.
+A signal never raises in a node process: it is recorded, wakes the executor through a guard
+condition and completes the future the node spins on (:func:`stop_on_signals`); a further
+one is recorded again, harmlessly. From :func:`ignore_stop_signals`, which the entry helper
+calls as soon as the spin ends, both are ignored until the process has exited.
+Executables use :func:`rwbike_msgs_py.entry.run_node`; why it is done this way (rclpy's own
+handlers, CPython's finalization, ``ros2 launch``'s second SIGINT): ``docs/nodes.md``.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import threading
@@ -48,15 +26,20 @@ _received: list[int] = []     # signals seen so far (in arrival order)
 _guards: list = []            # guard conditions to wake when one arrives
 _installed = False
 
+_libc_signal = ctypes.CDLL(None).signal  # signal(2), to set SIG_IGN without Python's table
+_libc_signal.argtypes = (ctypes.c_int, ctypes.c_void_p)
+_libc_signal.restype = ctypes.c_void_p
+_SIG_IGN = 1  # the C constant (void (*)(int)) 1
+
 
 def init(args=None, context=None) -> None:
-    """``rclpy.init`` without rclpy's signal handlers; catch the stop signals from now on.
+    """Catch the stop signals from now on, then ``rclpy.init`` without rclpy's handlers.
 
     A signal that arrives before :func:`stop_on_signals` (while the node is being built) is
-    remembered and stops the node as soon as it spins.
+    remembered and stops the node as soon as it spins. Main thread only.
     """
-    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     _install()
+    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
 
 
 def stop_requested() -> bool:
@@ -87,6 +70,21 @@ def stop_on_signals(node, future: Future | None = None) -> Future:
     if _received:
         guard.trigger()
     return future
+
+
+def ignore_stop_signals() -> None:
+    """Ignore SIGINT and SIGTERM from now until the process has exited (main thread only).
+
+    ``SIG_IGN`` in :mod:`signal`'s table is the one disposition that CPython's finalization
+    leaves in place (a Python handler is reset to ``SIG_DFL`` there, so a signal arriving
+    then kills the process: status -2). The kernel is told first, so that no signal can be
+    pending when the table changes (CPython reports one as "ignored due to race condition");
+    ``signal.signal`` runs the handler for any that was pending before.
+    """
+    for sig in STOP_SIGNALS:
+        _libc_signal(sig, _SIG_IGN)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def _install() -> None:

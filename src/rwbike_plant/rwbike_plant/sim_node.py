@@ -54,13 +54,10 @@ import math
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -68,7 +65,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from rwbike_msgs_py import contract, convert, params, shutdown
+from rwbike_msgs_py import contract, convert, entry, params
 from rwbike_plant import model, sensors
 from rwbike_plant.plant_core import (
     LockstepPlant,
@@ -517,24 +514,9 @@ class PlantNode(Node):
         self._diag_pub.publish(array)
 
 
-def main(args=None):
-    """Entry point of ``ros2 run rwbike_plant sim``; returns the exit status."""
-    shutdown.init(args)  # rclpy without its signal handlers: see rwbike_msgs_py.shutdown
-    node = None
-    try:
-        try:
-            node = PlantNode()
-        except ValueError as err:  # a refused start-up parameter: say which, no traceback
-            get_logger(contract.PLANT_NODE).fatal(str(err))
-            return 2
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node, node.finished))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def main(args=None) -> int:
+    """``ros2 run rwbike_plant sim``: :func:`rwbike_msgs_py.entry.run_node`."""
+    return entry.run_node(PlantNode, args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,84 @@
+"""The one entry helper of every node executable: :func:`run_node`.
+
+``main`` of an executable is its node class and a line::
+
+    def main(args=None) -> int:
+        return entry.run_node(MyNode, args)
+
+Ctrl-C and SIGTERM, once or many times, at any moment after ``main`` has begun: exit status
+0, no traceback (:mod:`rwbike_msgs_py.shutdown`). A start-up parameter the node refuses (a
+``ValueError`` from its constructor): one line ``<executable>: error: <why>``, status 2.
+Why it is done this way: ``docs/nodes.md`` (Stopping a node).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from rwbike_msgs_py import shutdown
+
+#: Exit status of a node refused at start-up (as argparse's usage errors).
+REFUSED_STATUS = 2
+
+
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
+             spin: Callable[[Node, Executor], None] | None = None,
+             prog: str | None = None) -> int:
+    """Run a node in this process until a stop signal or its own end; the exit status.
+
+    Stop signals are caught first, then rclpy is initialised without its own signal
+    handlers, the node is built and spun until SIGINT or SIGTERM arrives or the node's
+    optional ``finished`` future (e.g. the plant's ``duration_s``) completes. Then, with
+    every further stop signal ignored, the node is destroyed and rclpy shut down.
+
+    Parameters
+    ----------
+    make_node : callable
+        Builds the node (called after ``rclpy.init``). A ``ValueError`` it raises is a
+        refused start-up input: its message is printed on one line, no traceback.
+    args : list of str, optional
+        Command line for ``rclpy.init`` (``--ros-args ...``); ``sys.argv`` by default.
+    spin : callable, optional
+        ``spin(node, executor)`` instead of spinning until the stop: for a node that drives
+        the executor itself (the bag player); it returns when done, and should end early
+        once :func:`rwbike_msgs_py.shutdown.stop_requested` (raising
+        ``ExternalShutdownException`` is fine).
+    prog : str, optional
+        Name in the refusal message; the executable's file name by default.
+
+    Returns
+    -------
+    int
+        0 after a stop signal or the node's end, 2 if ``make_node`` raised ``ValueError``.
+    """
+    shutdown.init(args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        try:
+            node = make_node()
+        except ValueError as err:
+            name = prog or os.path.basename(sys.argv[0]) or 'node'
+            print(f'{name}: error: {err}', file=sys.stderr, flush=True)
+            return REFUSED_STATUS
+        executor.add_node(node)
+        stop = shutdown.stop_on_signals(node, getattr(node, 'finished', None))
+        if spin is None:
+            executor.spin_until_future_complete(stop)
+        else:
+            spin(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        shutdown.ignore_stop_signals()  # the node ends now: no signal may cut that short
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
