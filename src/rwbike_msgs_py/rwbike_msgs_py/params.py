@@ -24,7 +24,8 @@ Usage in a node::
             self.add_post_set_parameters_callback(self._apply)
 
 ``declare`` raises ``ValueError`` (naming the parameter, the value and what is allowed) when
-the start-up value is refused; ``main()`` should catch it, log it and exit with status 2.
+the start-up value is refused; :func:`rwbike_msgs_py.entry.run_node` (every executable's
+``main``) turns that into a one-line message and exit status 2.
 At run time a refused change returns ``SetParametersResult(successful=False,
 reason='gain: 2.0 is outside [0, 1]')`` to the caller and the node keeps running.
 

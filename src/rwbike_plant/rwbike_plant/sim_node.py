@@ -32,11 +32,9 @@ pending pushes are dropped. In lockstep it takes effect from the period integrat
 Design: everything runs in callbacks of one single-threaded executor on the main thread —
 steady-clock timers (immune to ``use_sim_time``: the plant drives sim time, it must not wait
 on it) and the command subscription, which integrates a period when the command arrives.
-Nothing blocks, so a stop request is served at once. Ctrl-C and SIGTERM go through
-:mod:`rwbike_msgs_py.shutdown`: rclpy 7.1's own handlers (installed for both signals) shut
-the context down from another thread and break a callback that is publishing at that
-moment; here a signal completes the future ``main`` spins on, between callbacks, and the
-process exits with status 0.
+Nothing blocks, so a stop request is served at once. Ctrl-C and SIGTERM, however many, end
+the spin between two callbacks and the process with status 0, as the end of a run with
+``duration_s > 0`` does (:func:`rwbike_msgs_py.entry.run_node`).
 
 Parameters are declared with descriptors (``ros2 param describe plant <name>``). Read-only
 at run time: ``mode``, ``preset``, the initial state, the rates, the physics step, the
