@@ -10,7 +10,8 @@ conditions seen in the process's output: ``building`` is rcl's debug line for th
 creation (the node's constructor is still running: the controller builds its strategies
 then), ``running`` the node's own start-up line, and ``finishing`` (the plant) its line
 saying its ``duration_s`` is over. The verdict: exit status 0, and no traceback, error or
-fatal line.
+fatal line. Last, the entry helper's other promise: ``--ros-args`` that rcl cannot parse are
+refused in one line, status 2, as a refused parameter is (the node tests check those).
 """
 
 from __future__ import annotations
@@ -161,3 +162,12 @@ def test_the_plant_ends_its_run_by_itself_with_status_0(processes, tmp_path):
     proc = _start(processes, tmp_path, 'sim', '-p', 'duration_s:=0.5',
                   '-p', 'hold_until_controller:=false')
     _assert_clean_exit(processes, proc)
+
+
+@pytest.mark.parametrize('exe', ['sim', 'complementary_filter', 'controller'])
+def test_ros_arguments_rcl_cannot_parse_are_refused_in_one_line(processes, tmp_path, exe):
+    proc = _start(processes, tmp_path, exe, '-p', 'no_value_given')
+    assert proc.wait(timeout=WAIT_S) == 2, processes.log_of(proc)
+    log = processes.log_of(proc)
+    assert f"{exe}: error: failed to initialize rcl: Couldn't parse parameter override rule: " \
+           "'-p no_value_given'" in log and 'Traceback' not in log, log

@@ -7,7 +7,8 @@
 
 Ctrl-C and SIGTERM, once or many times, at any moment after ``main`` has begun: exit status
 0, no traceback (:mod:`rwbike_msgs_py.shutdown`). A start-up parameter the node refuses (a
-``ValueError`` from its constructor): one line ``<executable>: error: <why>``, status 2.
+``ValueError`` from its constructor) or ``--ros-args`` rcl cannot parse: one line
+``<executable>: error: <why>``, status 2.
 Why it is done this way: ``docs/nodes.md`` (Stopping a node).
 """
 
@@ -19,6 +20,7 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from rwbike_msgs_py import shutdown
@@ -44,6 +46,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         refused start-up input: its message is printed on one line, no traceback.
     args : list of str, optional
         Command line for ``rclpy.init`` (``--ros-args ...``); ``sys.argv`` by default.
+        Arguments rcl cannot parse are refused the same way.
     spin : callable, optional
         ``spin(node, executor)`` instead of spinning until the stop: for a node that drives
         the executor itself (the bag player); it returns when done, and should end early
@@ -55,18 +58,20 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
     Returns
     -------
     int
-        0 after a stop signal or the node's end, 2 if ``make_node`` raised ``ValueError``.
+        0 after a stop signal or the node's end; 2 for refused arguments or parameters.
     """
-    shutdown.init(args)
-    node = None
-    executor = SingleThreadedExecutor()
+    name = prog or os.path.basename(sys.argv[0]) or 'node'
+    node = executor = None
     try:
+        try:
+            shutdown.init(args)
+        except _rclpy.RCLError as err:  # --ros-args that rcl cannot parse
+            return _refuse(name, err)
+        executor = SingleThreadedExecutor()
         try:
             node = make_node()
         except ValueError as err:
-            name = prog or os.path.basename(sys.argv[0]) or 'node'
-            print(f'{name}: error: {err}', file=sys.stderr, flush=True)
-            return REFUSED_STATUS
+            return _refuse(name, err)
         executor.add_node(node)
         stop = shutdown.stop_on_signals(node, getattr(node, 'finished', None))
         if spin is None:
@@ -77,8 +82,14 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         pass
     finally:
         shutdown.ignore_stop_signals()  # the node ends now: no signal may cut that short
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _refuse(name: str, err: Exception) -> int:
+    print(f'{name}: error: {err}', file=sys.stderr, flush=True)
+    return REFUSED_STATUS
