@@ -1,19 +1,115 @@
-"""Test-session set-up: DDS isolation and the process helpers every node test uses.
+"""Test-session set-up: DDS isolation, hypothesis profiles, the process helpers.
 
-Every test session gets a ROS domain id of its own and LOCALHOST discovery, so parallel
-runs and other machines never see its traffic. Processes started through the
-``processes`` fixture are stopped by the test (by pid) whatever the outcome.
+DDS: every test session takes a ROS domain id no other process on this machine is using
+(:func:`_claim_free_domain`) and LOCALHOST discovery, before anything imports rclpy; every
+process the tests start inherits both through the environment. So two suites running at
+once on one machine, a user's own nodes and other machines never see each other.
+
+Hypothesis: ``make test`` loads the ``deterministic`` profile (``derandomize=True``): the
+examples are a function of the test's source, the same on every run, so a failure is
+never new by chance. To draw other examples, give a seed or the ``explore`` profile::
+
+    bash scripts/ws.sh python -m pytest tests/test_criteria.py --hypothesis-seed=7
+    bash scripts/ws.sh python -m pytest tests/test_criteria.py --hypothesis-profile=explore
+
+A seed gives the same examples again for the same seed (hypothesis ignores a seed when a
+profile derandomizes, so :func:`pytest_configure` then switches derandomizing off); the
+``explore`` profile draws new ones on every run and keeps failures in ``.hypothesis/``.
+Neither profile has a deadline or the too-slow health check: both judge the wall clock,
+which on a loaded machine fails by chance.
+
+Processes started through the ``processes`` fixture are stopped by the test (by pid)
+whatever the outcome.
 """
 
+import fcntl
 import os
+from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+#: Domain ids the tests take from. Fast DDS puts domain d on UDP ports 7400 + 250 d ..
+#: + 249; from d = 102 on those fall in Linux's ephemeral range (32768 and up), where any
+#: socket may hold them, and 0 is every user's default domain.
+TEST_DOMAIN_IDS = range(30, 102)
+#: UDP ports of one domain (the port of participant p is 7400 + 250 d + 10 + 2 p, + 1).
+DOMAIN_PORTS = 250
+LOCK_DIR = Path('/tmp')
+
+
+def _udp_ports_in_use() -> set[int]:
+    """Local UDP ports bound on this machine (``/proc/net/udp`` and ``udp6``)."""
+    ports = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local = line.split()[1]            # address:port, hex
+            ports.add(int(local.rsplit(':', 1)[1], 16))
+    return ports
+
+
+def _claim_free_domain() -> tuple[int, int]:
+    """Lock a domain id of :data:`TEST_DOMAIN_IDS` that nothing on this machine uses.
+
+    An id is taken when its lock file (``/tmp/rwbike-test-domain-<id>.lock``) is held by
+    another test session (a ``flock`` ends with the process that holds it, however it
+    ends) or when any UDP port of the domain is bound: a DDS participant of someone's
+    nodes, or nodes a killed session left behind. Returns the id and the open lock file,
+    which this session keeps open until it ends.
+    """
+    start = os.getpid() % len(TEST_DOMAIN_IDS)   # concurrent sessions try different ids first
+    for i in range(len(TEST_DOMAIN_IDS)):
+        domain = TEST_DOMAIN_IDS[(start + i) % len(TEST_DOMAIN_IDS)]
+        try:
+            fd = os.open(LOCK_DIR / f'rwbike-test-domain-{domain}.lock',
+                         os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        first_port = 7400 + DOMAIN_PORTS * domain
+        if _udp_ports_in_use() & set(range(first_port, first_port + DOMAIN_PORTS)):
+            os.close(fd)                       # closing releases the lock
+            continue
+        return domain, fd
+    raise RuntimeError(f'no free ROS domain id in {TEST_DOMAIN_IDS.start}..'
+                       f'{TEST_DOMAIN_IDS.stop - 1}: every one is locked by a test session '
+                       f'or has DDS ports bound (see /tmp/rwbike-test-domain-*.lock)')
+
 
 # Before anything imports rclpy: this session's own DDS domain, discovery on this host only.
+# A ROS_DOMAIN_ID of the shell is not kept: it is where the user's own nodes run.
+_DOMAIN_ID, _DOMAIN_LOCK = _claim_free_domain()
+os.environ['ROS_DOMAIN_ID'] = str(_DOMAIN_ID)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
 
 from support import ProcessGroup  # noqa: E402
+
+_NO_WALL_CLOCK = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow],
+                      print_blob=True)
+settings.register_profile('deterministic', derandomize=True, **_NO_WALL_CLOCK)
+settings.register_profile('explore', derandomize=False, **_NO_WALL_CLOCK)
+settings.load_profile('deterministic')
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config):
+    """Let ``--hypothesis-seed`` take effect: a derandomizing profile would ignore it."""
+    if config.getoption('--hypothesis-seed') is not None and settings.default.derandomize:
+        name = f'{settings.get_current_profile_name()}-seeded'
+        settings.register_profile(name, settings.default, derandomize=False)
+        settings.load_profile(name)
+
+
+def pytest_report_header(config):
+    return f'ROS_DOMAIN_ID {_DOMAIN_ID} (locked for this session), LOCALHOST discovery'
 
 
 @pytest.fixture

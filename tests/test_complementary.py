@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rwbike_imu.complementary import (
@@ -281,6 +281,10 @@ _sample = st.tuples(
 @settings(max_examples=300, deadline=None)
 @given(samples=st.lists(_sample, max_size=40),
        calibration=st.sampled_from([0.0, 0.01, 1.0]), adaptive=st.booleans())
+# Time goes back, but the first sample after it cannot start the filter: it is refused with
+# the state untouched, and the next (usable) one is the restart (found with a seed).
+@example(samples=[(2 * T0, (0.0, 0.0, G), (0.0, 0.0, 0.0)), (0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                  (0, (0.0, 0.0, G), (0.0, 0.0, 0.0))], calibration=0.0, adaptive=False)
 def test_output_is_finite_for_any_input_sequence(samples, calibration, adaptive):
     f = ComplementaryFilter(FilterConfig(calibration_duration_s=calibration,
                                          adaptive_gain=adaptive))

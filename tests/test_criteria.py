@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rwbike_control.criteria import (
@@ -99,6 +99,26 @@ def test_signal_starting_at_the_reference_uses_the_first_deviation():
     assert settling_time(T, y) == pytest.approx(T[last_out + 1])
 
 
+@pytest.mark.parametrize('start', [0.0, -0.0, 5e-324, -5e-324, 1e-12, -1e-12])
+def test_a_start_within_rounding_of_the_reference_is_a_start_at_the_reference(start):
+    # A bike at rest pushed towards negative tilt: whatever the sign of the rounding noise
+    # it starts with, the push is its first excursion and the swing back the overshoot.
+    y = -0.02 * np.sin(4 * T) * np.exp(-2.0 * T)
+    y[0] = start
+    assert max_overshoot(T, y) == pytest.approx(float(np.max(y)))
+    limit = 0.02 * np.max(np.abs(y))
+    last_out = np.flatnonzero(np.abs(y) > limit)[-1]
+    assert settling_time(T, y) == pytest.approx(T[last_out + 1])
+
+
+@pytest.mark.parametrize('start', [1e-3, -1e-3])
+def test_a_small_start_off_the_reference_keeps_its_side(start):
+    # 1e-3 of the largest deviation is a start of its own: its side, its 2 % band.
+    y = np.where(T < 0.5, start, 0.0) + np.where((T >= 1.0) & (T < 1.1), 1.0, 0.0)
+    assert max_overshoot(T, y) == (1.0 if start < 0 else 0.0)
+    assert settling_time(T, y) == pytest.approx(1.1)
+
+
 def test_constant_reference_signal():
     y = np.zeros(T.size)
     assert evaluate(T, y) == Criteria(0.0, 0.0, 0.0)
@@ -163,6 +183,8 @@ signals = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2
 
 @settings(max_examples=200, deadline=None)
 @given(values=signals, scale=st.floats(0.01, 100.0))
+@example(values=[-5e-324, 1.0], scale=0.5)    # a subnormal start: scaled, it becomes -0
+@example(values=[0.2, 0.2, 0.2], scale=1.0)   # np.mean gives 0.20000000000000004
 def test_properties_scaling_and_sign(values, scale):
     y = np.array(values)
     t = np.arange(y.size) * 0.01
@@ -178,3 +200,23 @@ def test_properties_scaling_and_sign(values, scale):
     assert base.settling_time_s == math.inf or base.settling_time_s in set(t.tolist())
     assert base.max_overshoot_rad <= np.max(np.abs(y))
     assert base.mae_rad <= np.max(np.abs(y))
+
+
+#: Signals whose values and their scaled copies are normal floats (or 0): scaling them by a
+#: power of two is exact, so every criterion must scale exactly.
+normal_signals = st.lists(st.one_of(st.just(0.0), st.floats(1e-300, 1.0),
+                                    st.floats(-1.0, -1e-300)), min_size=2, max_size=200)
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=normal_signals, exponent=st.integers(-20, 20))
+@example(values=[1e-12, -1.0, 0.5], exponent=-3)   # a start at the reference, then a swing
+def test_criteria_scale_exactly_by_a_power_of_two(values, exponent):
+    scale = 2.0 ** exponent
+    y = np.array(values)
+    t = np.arange(y.size) * 0.01
+    base = evaluate(t, y)
+    scaled = evaluate(t, scale * y)
+    assert scaled.settling_time_s == base.settling_time_s
+    assert scaled.max_overshoot_rad == scale * base.max_overshoot_rad
+    assert scaled.mae_rad == scale * base.mae_rad

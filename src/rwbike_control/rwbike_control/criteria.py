@@ -19,6 +19,10 @@ import numpy as np
 DEFAULT_WINDOW_S = 3.0
 #: Settling band by default: ±2 % of the total change.
 DEFAULT_BAND = 0.02
+#: A deviation no larger than this fraction of the run's largest deviation counts as a
+#: start *at* the reference (for the side of the start and the size of the change): far
+#: inside any settling band, and too small for its sign to mean anything.
+AT_REFERENCE_FRACTION = 1e-9
 
 
 def _check_signal(t, y) -> tuple[np.ndarray, np.ndarray]:
@@ -51,11 +55,27 @@ def _check_reference(reference: float) -> float:
     return ref
 
 
+def _off_reference(deviation: np.ndarray) -> np.ndarray:
+    """Which samples are away from the reference (``deviation = y - reference``).
+
+    A deviation is *at* the reference when it is no larger than :data:`AT_REFERENCE_FRACTION`
+    of the largest one of the run: 0 and −0 always, a subnormal or rounding noise in any run
+    of a sensible size. Being relative to the run, the rule gives the same answer for the
+    signal scaled (as long as the scaled values stay normal floats).
+    """
+    magnitude = np.abs(deviation)
+    return magnitude > AT_REFERENCE_FRACTION * np.max(magnitude)
+
+
 def _initial_side(y: np.ndarray, ref: float) -> float:
-    """Sign of the initial deviation: of ``y[0] - ref``, or of the first non-zero one."""
+    """The side of the start: the sign of the first deviation away from the reference.
+
+    That is the sign of ``y[0] - ref`` unless the run starts at the reference (then the
+    first excursion, e.g. a push, sets it); 0 for a signal that never leaves the reference.
+    """
     deviation = y - ref
-    nonzero = np.flatnonzero(deviation)
-    return 0.0 if nonzero.size == 0 else float(np.sign(deviation[nonzero[0]]))
+    away = np.flatnonzero(_off_reference(deviation))
+    return 0.0 if away.size == 0 else float(np.sign(deviation[away[0]]))
 
 
 def mean_absolute_error(t, y, window_s: float = DEFAULT_WINDOW_S,
@@ -64,7 +84,8 @@ def mean_absolute_error(t, y, window_s: float = DEFAULT_WINDOW_S,
 
     MAE = mean of ``|y_i - reference|`` over the samples with ``0 ≤ t_i ≤ window_s``: a plain
     sample mean (not a time integral), so the samples should be uniform in time. Times are
-    measured from the start of the run (``t = 0`` at the initial state).
+    measured from the start of the run (``t = 0`` at the initial state). Like the exact mean,
+    the result is never below the smallest nor above the largest ``|y_i - reference|``.
 
     Parameters
     ----------
@@ -99,7 +120,10 @@ def mean_absolute_error(t, y, window_s: float = DEFAULT_WINDOW_S,
     inside = (t >= 0.0) & (t <= window + 1e-9)
     if not np.any(inside):
         raise ValueError(f'no sample with 0 <= t <= {window} s (t spans {t[0]} .. {t[-1]} s)')
-    return float(np.mean(np.abs(y[inside] - ref)))
+    error = np.abs(y[inside] - ref)
+    # The rounded sum can put the mean an ulp outside the samples (three samples of 0.2
+    # give 0.20000000000000004); the exact mean is inside, so clipping only brings it closer.
+    return float(np.clip(np.mean(error), np.min(error), np.max(error)))
 
 
 def max_overshoot(t, y, reference: float = 0.0) -> float:
@@ -107,9 +131,18 @@ def max_overshoot(t, y, reference: float = 0.0) -> float:
 
     Only the side opposite to the initial deviation counts: for a run that starts at
     ``y(0) > reference`` it is ``max(reference - y)``, for ``y(0) < reference`` it is
-    ``max(y - reference)``, and 0 when ``y`` never crosses the reference. When ``y(0)`` equals
-    the reference, the side of the first non-zero deviation is the initial one. A signal
-    that never leaves the reference has overshoot 0. The whole signal counts.
+    ``max(y - reference)``, and 0 when ``y`` never crosses the reference. The whole signal
+    counts.
+
+    A run that starts *at* the reference (a push from rest) has no side of its own: its
+    initial side is that of its first excursion, and the overshoot is the swing back past
+    the reference. A start counts as at the reference when ``|y(0) − reference|`` is at
+    most :data:`AT_REFERENCE_FRACTION` (1e-9) of the run's largest deviation: 0 and −0,
+    a subnormal, the rounding noise of a bike at rest. Its sign is then meaningless (scaling
+    the signal can turn a subnormal into −0, and a start of +1e-12 rad before a push to
+    −0.05 rad would make the push itself the "overshoot"), and it is far inside any band
+    the criteria use. Being relative, the rule makes the overshoot scale with the signal
+    and change sign with it. A signal that never leaves the reference has overshoot 0.
 
     Parameters
     ----------
@@ -146,9 +179,11 @@ def settling_time(t, y, band: float = DEFAULT_BAND, reference: float = 0.0) -> f
     the first sample from which on every sample satisfies ``|y − reference| ≤`` that band
     (sample resolution, no interpolation), measured from ``t = 0``. It is ``t[0]`` when the
     signal never leaves the band, and ``math.inf`` when the last sample is still outside it
-    (the signal does not settle within the data). When ``y(0)`` equals the reference, the
-    band is taken relative to the largest deviation ``max|y − reference|`` instead; a
-    signal that never leaves the reference settles at ``t[0]``.
+    (the signal does not settle within the data). When the run starts at the reference
+    (``|y(0) − reference|`` at most :data:`AT_REFERENCE_FRACTION` of the largest deviation,
+    as for :func:`max_overshoot`), there is no initial change to take 2 % of: the band is
+    taken relative to the largest deviation ``max|y − reference|`` instead. A signal that
+    never leaves the reference settles at ``t[0]``.
 
     Parameters
     ----------
@@ -181,9 +216,9 @@ def settling_time(t, y, band: float = DEFAULT_BAND, reference: float = 0.0) -> f
     if not (0.0 < band < 1.0):
         raise ValueError(f'band must be in (0, 1) (a fraction of the total change), got {band}')
     deviation = np.abs(y - ref)
-    scale = deviation[0] if deviation[0] > 0 else float(np.max(deviation))
-    if scale == 0.0:
+    if deviation.max() == 0.0:
         return float(t[0])
+    scale = deviation[0] if _off_reference(deviation)[0] else deviation.max()
     outside = np.flatnonzero(deviation > band * scale)
     if outside.size == 0:
         return float(t[0])

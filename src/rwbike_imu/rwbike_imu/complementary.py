@@ -42,7 +42,9 @@ accelerometer reads ``(0, g sin θ, g cos θ)``.
   replayed with ``--loop``, a simulation started again) is not an error: the filter resets
   to its initial state (:meth:`ComplementaryFilter.reset`; counted in
   :attr:`ComplementaryFilter.resets`) and starts again from that sample, so a replayed run
-  is filtered exactly as the first time. A smaller step back is an out-of-order sample and
+  is filtered exactly as the first time. A sample it could not start from (an unusable
+  accelerometer reading) is refused like any other, with the state untouched: the reset
+  comes with the first usable one. A smaller step back is an out-of-order sample and
   refused.
 """
 
@@ -312,19 +314,22 @@ class ComplementaryFilter:
                          f'sample beyond the sensor range (±{cfg.max_accel_m_s2:g} m/s², '
                          f'±{cfg.max_gyro_rad_s:g} rad/s): accel {a.tolist()}, '
                          f'gyro {w.tolist()}')
-        if self._t_ns is not None and (self._t_ns - t) * 1e-9 > cfg.stamp_reset_s:
-            self.resets += 1   # time restarted (a looped replay): start again from here
-            self.reset()
-        if self._t_ns is not None and t <= self._t_ns:
+        # Time restarted (a looped replay): start again from this sample, once it is one the
+        # filter can start from (a refused sample leaves the state untouched).
+        restart = self._t_ns is not None and (self._t_ns - t) * 1e-9 > cfg.stamp_reset_s
+        if not restart and self._t_ns is not None and t <= self._t_ns:
             self._reject('stamp_not_increasing',
                          f'stamp {t} ns is not after the previous sample ({self._t_ns} ns)')
         norm = float(np.linalg.norm(a))
-        gap = self._t_ns is not None and (t - self._t_ns) * 1e-9 > cfg.max_gap_s
-        if self._roll is None or gap:
+        gap = not restart and self._t_ns is not None and (t - self._t_ns) * 1e-9 > cfg.max_gap_s
+        if restart or self._roll is None or gap:
             if abs(norm - cfg.gravity_m_s2) > INIT_ACCEL_TOLERANCE * cfg.gravity_m_s2:
                 self._reject('accel_unusable',
                              f'cannot initialise the roll from an accelerometer reading of '
                              f'{norm:.3g} m/s² (needs g ± {INIT_ACCEL_TOLERANCE:.0%})')
+            if restart:
+                self.resets += 1
+                self.reset()
             if gap:
                 self.reinitialisations += 1
             return self._initialise(t, a, w, norm)
