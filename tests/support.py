@@ -143,6 +143,19 @@ class TestNode:
                 raise AssertionError(f'timed out after {timeout:.0f} s waiting for {what}')
             self.executor.spin_once(timeout_sec=0.05)
 
+    def wait(self, predicate, timeout: float = 20.0) -> bool:
+        """Process callbacks until ``predicate()`` is true or ``timeout`` passes; its value.
+
+        For waits whose outcome the test then checks in detail (a timeout is not a failure
+        in itself here: the assertions that follow say what is missing).
+        """
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.05)
+        return True
+
     def collect(self, msg_type, topic: str, qos=10) -> list:
         """Subscribe and append every message received on ``topic`` to the returned list."""
         received: list = []

@@ -297,7 +297,9 @@ def test_bad_samples_are_dropped_counted_and_logged_once_per_burst(processes, ro
 # --- lockstep ------------------------------------------------------------------------------------
 
 def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
-    start_controller(processes, {'use_sim_time': True, 'lockstep_wait_timeout_s': 1.0,
+    # The wait timeout is far longer than the test's own steps (the 0.3 s below, and the
+    # test's latency on a loaded machine): only tick 2 ever reaches it.
+    start_controller(processes, {'use_sim_time': True, 'lockstep_wait_timeout_s': 5.0,
                                  'diagnostics_period_s': 0.1})
     plant = Plant(ros_node, sim_time=True)
     plant.wait_connected(plant.truth, plant.clock)

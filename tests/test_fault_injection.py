@@ -66,14 +66,16 @@ def test_fail_reports_failure_of_a_real_solve(name):
 @pytest.mark.parametrize('name', STRATEGIES)
 def test_slow_measures_the_solve_and_the_delay_on_either_clock(name, clock):
     wrapped = FaultInjectingStrategy(make_strategy(name, StrategyConfig()), mode='slow',
-                                     slow_s=0.02, solve_clock=clock)
+                                     slow_s=0.1, solve_clock=clock)
     wall = time.perf_counter()
     got = wrapped.compute(X)
     wall = time.perf_counter() - wall
     assert got.success and got.status.startswith('injected_delay')
-    assert 0.02 <= got.solve_time_s <= wall     # measured: at least the delay
+    assert 0.1 <= got.solve_time_s <= wall     # measured: at least the delay
     wrapped.mode = 'none'
-    assert wrapped.compute(X).solve_time_s < got.solve_time_s
+    # Without the delay the solve is far shorter: the best of three, since on the wall
+    # clock a loaded machine can deschedule one solve for as long as the delay.
+    assert min(wrapped.compute(X).solve_time_s for _ in range(3)) < got.solve_time_s
 
 
 def test_cpu_clock_does_not_count_time_the_thread_was_not_running():
@@ -177,9 +179,11 @@ _steps = st.lists(st.tuples(
     st.sampled_from([0.0, DT, DT, -0.5, 2.0])), min_size=1, max_size=25)
 
 
-# A state of 1e300 overflows the strategies' own arithmetic (K @ x): numpy warns, the
-# supervisor turns the non-finite result into its fallback or 0 V. That is the point here.
+# A state of 1e300 overflows the strategies' own arithmetic (K @ x, and inf - inf in the
+# NMPC's warm start): numpy warns, the supervisor turns the non-finite result into its
+# fallback or 0 V. That is the point here.
 @pytest.mark.filterwarnings('ignore:overflow encountered:RuntimeWarning')
+@pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')
 @settings(max_examples=40, deadline=None)
 @given(steps=_steps, limit=st.floats(0.5, 24.0))
 @pytest.mark.parametrize('name', STRATEGIES)

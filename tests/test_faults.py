@@ -175,6 +175,20 @@ def call_trigger(probe, service: str) -> Trigger.Response:
         probe.node.destroy_client(client)
 
 
+def publish_push(probe, obs, pub, msg, count: int) -> None:
+    """Publish a push until the plant's /diagnostics count ``count`` pushes received.
+
+    The writer sees the match a moment before the plant's reader does, and a sample sent in
+    between is dropped; so it is sent again if the plant has not counted it after a while.
+    """
+    for _ in range(3):
+        pub.publish(msg)
+        if probe.wait(lambda: int(obs.last('plant').get('pushes_received', 0)) >= count,
+                      timeout=5.0):
+            return
+    raise AssertionError(f'the plant did not count push {count} in /diagnostics')
+
+
 def wait_recorder(processes, recorder, topics, what: str) -> None:
     """Until the recorder's log says it subscribed to every topic in ``topics``."""
     end = time.monotonic() + WAIT_S
@@ -238,7 +252,22 @@ class LockstepRun:
             return self.over()
         self.probe.spin_until(done, timeout=WAIT_S + 20 * self.duration_s, what='the run')
         assert self.loop.wait_plant(timeout_s=WAIT_S) == 0, self.logs()
-        self.probe.spin_for(0.5)   # the last commands and diagnostics
+        # The nodes' last words come after the plant has ended, later on a loaded machine:
+        # the plant's final report, a command for every period it counted, and a periodic
+        # report (wall clock) of the controller and of a running filter sent after the
+        # end, whose counters therefore cover the whole run.
+        obs, filt = self.obs, self.loop.processes.get('filter')
+        seen = {'controller': len(obs.controller), 'filter': len(obs.filter)}
+
+        def final():
+            plant = obs.last('plant')
+            return (plant.get('phase') == 'finished'
+                    and len(obs.voltages) >= int(plant['commands_received'])
+                    and any(v.get('report') == 'periodic'
+                            for _, v, _, _ in obs.controller[seen['controller']:])
+                    and (filt is None or filt.poll() is not None
+                         or len(obs.filter) > seen['filter']))
+        self.probe.spin_until(final, timeout=WAIT_S, what="the nodes' reports after the end")
 
     def pause_quietly(self) -> None:
         """Freeze simulated time and wait until every tick so far has reached the test."""
@@ -580,9 +609,13 @@ def test_controller_killed_the_plant_watchdog_applies_zero_volts(tmp_path, ros_n
         os.kill(loop.processes['controller'].pid, signal.SIGKILL)
         loop.processes['controller'].wait(timeout=WAIT_S)
         killed_at, reports_at = len(obs.truth), len(obs.plant)
-        ros_node.spin_until(lambda: obs.last('plant').get('watchdog_active') == 'True',
-                            timeout=WAIT_S, what='the watchdog')
-        ros_node.spin_for(0.5)
+
+        def held_a_while():   # three reports (0.1 s apart) and 20 samples since the trip
+            held = [v for _, v, _, _ in obs.plant[reports_at:] if v['watchdog_active'] == 'True']
+            return len(held) >= 3 and sum(
+                t >= seconds_to_ns(held[0]['watchdog_tripped_at_s'])
+                for t, _ in obs.truth[killed_at:]) >= 20
+        ros_node.spin_until(held_a_while, timeout=WAIT_S, what='the watchdog holding 0 V')
     finally:
         codes = loop.stop()
     assert codes['plant'] == 0 and codes['controller'] == -signal.SIGKILL, codes
@@ -625,8 +658,8 @@ def test_push_beyond_recovery_is_fallen_at_zero_volts_and_rearms_once_upright(
         run.start()
         ros_node.spin_until(lambda: obs.truth and push_pub.get_subscription_count() >= 1,
                             timeout=WAIT_S, what='the run and the push subscription')
-        ros_node.spin_for(0.5)   # the plant's reader matches a moment after the writer does
-        push_pub.publish(convert.push_msg(40.0, START_NS + 500_000_000))   # a hard kick
+        publish_push(ros_node, obs, push_pub, convert.push_msg(40.0, START_NS + 500_000_000),
+                     count=1)   # a hard kick
 
         def fallen():
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FALLEN']
@@ -689,14 +722,20 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
                       controller_params={'lockstep_wait_timeout_s': 5.0})
     mcap_file = run.bag_dir / 'run_0.mcap'
     killed = {}
+    scanned = {'size': 0}
 
     def kill_recorder():
-        if killed or not obs.truth:
+        # Killed once two chunks holding 100 state/true samples are on disk: a condition on
+        # the file, however fast the run goes (the file is read again only when it grew).
+        if killed or not obs.truth or not mcap_file.exists():
             return
-        on_disk = scan_mcap(mcap_file) if mcap_file.exists() and \
-            mcap_file.stat().st_size else None
-        if on_disk is None or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
-                                                          0) < 100:
+        size = mcap_file.stat().st_size
+        if size == scanned['size']:
+            return
+        scanned['size'] = size
+        on_disk = scan_mcap(mcap_file)
+        if on_disk.chunks < 2 or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
+                                                             0) < 100:
             return
         os.kill(run.recorder.pid, signal.SIGKILL)
         killed['flushed'] = sum(on_disk.topic_counts().values())
@@ -754,7 +793,7 @@ def test_time_going_back_resets_the_filter_and_the_controller(processes, ros_nod
     node = ros_node.node
     raw = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
     wheel = node.create_publisher(JointState, contract.WHEEL_TOPIC, contract.STREAM_QOS)
-    obs = Observer(ros_node)
+    obs = Observer(ros_node, imu=True)
     processes.start('rwbike_imu', 'complementary_filter',
                     params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.2})
     processes.start('rwbike_control', 'controller',
@@ -768,13 +807,20 @@ def test_time_going_back_resets_the_filter_and_the_controller(processes, ros_nod
     tilt = math.radians(1.0)
     accel = [0.0, 9.81 * math.sin(tilt), 9.81 * math.cos(tilt)]
 
+    published = [0]
+
     def play(t0_ns, n):
         for i in range(n):
             t = t0_ns + i * 5_000_000
             raw.publish(convert.raw_imu(accel, [0.0, 0.0, 0.0], t))
             if i % 2 == 0:
                 wheel.publish(convert.wheel_to_joint_state(0.1 * i, 2.0, t))
+            published[0] += 1
             ros_node.spin_for(0.004)
+            # Never more than 50 samples ahead of the filter's output (the streams keep
+            # 100): a filter descheduled on a loaded machine must not lose any.
+            ros_node.spin_until(lambda: len(obs.imu_stamps) >= published[0] - 50,
+                                timeout=WAIT_S, what='the filter keeping up')
 
     play(20 * START_NS, 300)       # 1.5 s of data ...
     ros_node.spin_until(lambda: obs.last('filter').get('accepted') == '300',

@@ -136,7 +136,6 @@ def test_lockstep_trajectory_equals_offline_integration(processes, ros_node, pre
 def test_lockstep_runs_are_deterministic(processes, ros_node):
     def run(seed):
         node = ros_node.node
-        ctrl = Controller(ros_node, lqr_law)
         imu, wheel = [], []
         subs = [node.create_subscription(Imu, contract.IMU_RAW_TOPIC, imu.append,
                                          contract.STREAM_QOS),
@@ -144,7 +143,16 @@ def test_lockstep_runs_are_deterministic(processes, ros_node):
                                          contract.STREAM_QOS)]
         proc = processes.start('rwbike_plant', 'sim', params=lockstep_params(
             noise_seed=seed, duration_s=0.2))
+        # The sensor subscriptions are matched before the "controller" appears, and the
+        # plant learns of them first (endpoints are announced in creation order): so it
+        # cannot start the run before they get every sample from t_0.
+        ros_node.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs),
+                            timeout=20, what='the sensor topics matched')
+        ctrl = Controller(ros_node, lqr_law)
         run_to_end(processes, ros_node, proc, ctrl, periods=20)
+        # The last samples may be taken after the last state/true: wait for them too.
+        ros_node.spin_until(lambda: len(imu) >= 41 and len(wheel) >= 21, timeout=20,
+                            what='every sensor sample (41 imu, 21 wheel)')
         ctrl.close()
         for sub in subs:
             node.destroy_subscription(sub)

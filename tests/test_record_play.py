@@ -339,8 +339,10 @@ def test_clock_drives_a_timer_on_sim_time(processes, ros_node, tmp_path):
         player = _play(processes, source, '--clock', '50', '--wait-for-subscribers',
                        str(MATCH_TIMEOUT_S), '--min-subscribers', '2')
         ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-        ros_node.spin_for(0.3)
         assert player.returncode == 0, processes.log_of(player)
+        # What the player sent last can be taken a while after it ended (a loaded machine).
+        ros_node.wait(lambda: len(received) >= 21 and fired and fired[-1] >= 6_500_000_000,
+                      timeout=MATCH_TIMEOUT_S)
     finally:
         ros_node.executor.remove_node(sim_node)
         sim_node.destroy_node()
@@ -398,7 +400,7 @@ def test_player_topics_and_start_offset(processes, ros_node, tmp_path):
     player = _play(processes, source, '--topics', contract.VOLTAGE_TOPIC, '--start-offset',
                    '0.1', '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
     ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-    ros_node.spin_for(0.3)
     assert player.returncode == 0, processes.log_of(player)
+    ros_node.wait(lambda: len(volts) >= 4, timeout=MATCH_TIMEOUT_S)   # taken after its end
     assert [m.data for m in volts] == [2.0, 3.0, 4.0, 5.0]  # from 0.1 s into the bag on
     assert states == []

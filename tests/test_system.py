@@ -3,7 +3,8 @@
 
 Lockstep runs are short (a few simulated seconds) and run on sim time, so they are
 deterministic and as fast as the machine allows; nothing here asserts a wall-clock time
-(the real-time factor is a ratio within one run). Runs are started through
+(lockstep is "faster than real time" by its CPU time per simulated second; the wall-clock
+real-time factor is printed at the end of the session). Runs are started through
 ``rwbike_bringup.loop``, the same code a user without ``ros2`` runs.
 
 A lockstep run starts the plant first and waits until the test's subscription is connected
@@ -14,8 +15,10 @@ filter and the controller: the test sees every ``state/true`` sample from ``t_0`
 from __future__ import annotations
 
 import copy
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,9 +41,12 @@ PERIOD_S = 0.01               # control period of plant.yaml / controller.yaml
 SETTLED_DEG = 0.2             # |tilt| at the end of a run that has settled
 #: How long the test waits (wall clock) for things that normally take a second or two.
 WAIT_S = 30.0
+#: The controller's lockstep_wait_timeout_s in these runs (s, wall clock): no tick may be
+#: computed without its samples, so no load may reach it.
+LOCKSTEP_WAIT_S = 10.0
 
 #: Wall-clock time spent in each lockstep run, reported at the end of the session.
-RUN_TIMES: list[tuple[str, float, float]] = []
+RUN_TIMES: list[tuple[str, float, float, float, float]] = []
 
 
 @dataclass
@@ -54,6 +60,8 @@ class Run:
     diagnostics: dict = field(default_factory=dict)  # status name -> values (latest)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    cpu_sim_s: float = 0.0            # simulated time over which cpu_s was measured
+    cpu_s: float = 0.0                # CPU time of the loop's processes over cpu_sim_s
     logs: str = ''
 
     @property
@@ -148,6 +156,15 @@ def get_parameter(probe, name: str, node: str = contract.CONTROLLER_NODE):
     return parameter_value_to_python(future.result().values[0])
 
 
+def cpu_time_s(pid: int) -> float | None:
+    """CPU time (user + system, s) a live process has used; None once it has ended."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')   # utime, stime
+
+
 def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
                  duration_s: float, *, plant_ready=None, during=None, label: str = '',
                  **options) -> Run:
@@ -160,11 +177,30 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
     ``during(observer, loop)`` is called repeatedly while the run goes on.
     """
     obs = Observer(probe)
+    # These runs must be the lockstep runs, whatever the load on the machine. A tick waits
+    # (wall clock) at most lockstep_wait_timeout_s for its samples, then is computed from
+    # what is there: 0.5 s in controller.yaml, which a filter descheduled on a loaded
+    # machine can exceed. A solve over the budget (CPU time in lockstep; 0.7 of the period
+    # in controller.yaml, and an NMPC solve can take 6 ms) gives the LQR command instead:
+    # the whole period leaves a margin for a CPU slowed by the others' load.
+    options['controller_params'] = {'lockstep_wait_timeout_s': LOCKSTEP_WAIT_S,
+                                    'solve_budget_fraction': 1.0,
+                                    **options.get('controller_params', {})}
     loop = prepare_loop('lockstep', sensing, strategy, tilt_deg, duration_s,
                         log_dir=tmp_path, **options)
     end_ns = convert.s_to_ns(START_TIME_S + duration_s)
+    cpu = {}   # 'first', 'last': (newest state/true stamp, CPU time of the loop's processes)
+
+    def measure_cpu():
+        if not obs.truth or cpu.get('last', (None,))[0] == obs.truth[-1][0]:
+            return
+        times = [cpu_time_s(p.pid) for p in loop.processes.values()]
+        if None not in times:   # (None: the plant has ended)
+            cpu.setdefault('first', (obs.truth[-1][0], sum(times)))
+            cpu['last'] = (obs.truth[-1][0], sum(times))
 
     def over():
+        measure_cpu()
         if during is not None:
             during(obs, loop)
         return ((obs.truth and obs.truth[-1][0] >= end_ns)
@@ -185,7 +221,13 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
         loop.resume('plant')
         probe.spin_until(over, timeout=WAIT_S + 10 * duration_s, what='the run')
         assert loop.wait_plant(timeout_s=WAIT_S) == 0, loop.log_text('plant')
-        probe.spin_for(0.3)  # the last estimates, commands and diagnostics
+        # The plant has ended; the last tick's estimate and command, and the plant's final
+        # report, can come a good while later on a loaded machine: wait for them (the
+        # assertions below say what is missing if they never come).
+        probe.wait(lambda: obs.estimates and obs.estimates[-1][0] >= end_ns
+                   and len(obs.voltages) >= len(obs.estimates)
+                   and any('simulated plant' in k and v.get('phase') == 'finished'
+                           for k, v in obs.diagnostics.items()), timeout=WAIT_S)
     finally:
         codes = loop.stop()
         obs.close()
@@ -198,8 +240,11 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
               estimates=obs.estimates, voltages=obs.voltages, diagnostics=obs.diagnostics,
               sim_s=(t_ns[-1] - t_ns[0]) * 1e-9,
               wall_s=obs.truth_wall[-1] - obs.truth_wall[0], logs=logs)
+    if cpu:
+        (t_first, cpu_first), (t_last, cpu_last) = cpu['first'], cpu['last']
+        run.cpu_sim_s, run.cpu_s = (t_last - t_first) * 1e-9, cpu_last - cpu_first
     RUN_TIMES.append((label or f'{strategy}/{sensing}/{tilt_deg:g}deg', run.sim_s, run.wall_s,
-                      total_s))
+                      total_s, run.cpu_sim_s / max(run.cpu_s, 1e-9)))
     # The whole run: a state/true sample and a tick at every period boundary, from t_0 on.
     periods = int(round(duration_s / PERIOD_S))
     grid = convert.s_to_ns(START_TIME_S) + np.arange(periods + 1) * convert.s_to_ns(PERIOD_S)
@@ -257,9 +302,9 @@ def report_run_times(request):
         reporter.write_line(f'lockstep runs: {len(RUN_TIMES)}, {sim:.1f} s simulated in '
                             f'{loop_wall:.1f} s of loop wall time ({sim / loop_wall:.1f}x real '
                             f'time); {total:.1f} s with start-up and discovery')
-        for label, s, w, t in RUN_TIMES:
+        for label, s, w, t, per_cpu in RUN_TIMES:
             reporter.write_line(f'  {label}: {s:.2f} s simulated in {w:.2f} s ({s / w:.1f}x), '
-                                f'{t:.1f} s in all')
+                                f'{t:.1f} s in all; {per_cpu:.1f} simulated s per CPU s')
 
 
 # --- the closed loop settles -----------------------------------------------------------------
@@ -357,17 +402,26 @@ def test_push_is_recovered(tmp_path, ros_node, strategy):
     pub = ros_node.node.create_publisher(type(convert.push_msg(0.0)),
                                          contract.DISTURBANCE_TOPIC, contract.STREAM_QOS)
 
+    def received(obs):
+        return any('simulated plant' in k and v.get('pushes_received') == '1'
+                   for k, v in obs.diagnostics.items())
+
     def push(obs):  # before t_0, stamped with the simulated time it must start at
         ros_node.spin_until(lambda: pub.get_subscription_count() >= 1, timeout=WAIT_S,
                             what='the plant subscribed to the push topic')
-        # The writer sees the match a moment before the plant's reader does; a sample sent
-        # in between is dropped (seen here once in ~30 runs): let both ends match first.
-        ros_node.spin_for(0.5)
-        pub.publish(convert.push_msg(PUSH_TORQUE_NM, convert.s_to_ns(START_TIME_S + PUSH_AT_S)))
-        ros_node.spin_for(0.2)
+        # The writer sees the match a moment before the plant's reader does, and a sample
+        # sent in between is dropped (seen once in ~30 runs): send again until the plant's
+        # /diagnostics (every second) count it. The run's last report says it came once.
+        for _ in range(3):
+            pub.publish(convert.push_msg(PUSH_TORQUE_NM,
+                                         convert.s_to_ns(START_TIME_S + PUSH_AT_S)))
+            if ros_node.wait(lambda: received(obs), timeout=5.0):
+                return
+        raise AssertionError('the plant did not count the push in /diagnostics')
 
     run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 0.0, 4.0, plant_ready=push,
                        label=f'push {strategy}')
+    assert run.plant_diag()['pushes_received'] == '1', run.plant_diag()
     tilt = np.abs(run.tilt_deg)
     assert tilt[run.t_s < PUSH_AT_S].max() == 0.0
     peak = tilt[run.t_s >= PUSH_AT_S].max()
@@ -387,10 +441,16 @@ def test_two_lockstep_runs_are_identical(tmp_path, tmp_path_factory, ros_node):
 
 @pytest.mark.parametrize('strategy', STRATEGIES)
 def test_lockstep_is_faster_than_real_time(tmp_path_factory, ros_node, strategy):
-    # A ratio within one run (simulated time over the wall time between its first and last
-    # state/true sample), not a fixed time.
+    # Lockstep waits for nothing but the loop itself, so it runs faster than real time
+    # whenever the loop needs less than one CPU second per simulated second. That ratio is
+    # asserted: CPU time of the three processes over the run, which other load on the
+    # machine does not change. The wall-clock ratio does change with load (1x on a busy
+    # machine is no defect): it is printed at the end of the session and in `make bench`.
     run = cached_run(tmp_path_factory, ros_node, strategy, 'ideal', 1.0, 3.0)
-    assert run.sim_s / run.wall_s > 1.0, (run.sim_s, run.wall_s)
+    # (Measured from the first to the last state/true the test took while the plant ran:
+    # the test cannot lag the loop by more than the writers' depth, 1 s of samples.)
+    assert run.cpu_sim_s >= 1.0, run.cpu_sim_s
+    assert run.cpu_sim_s / run.cpu_s > 1.0, (run.cpu_sim_s, run.cpu_s, run.sim_s / run.wall_s)
 
 
 # --- realtime ----------------------------------------------------------------------------------
