@@ -91,6 +91,9 @@ class Observer:
         self.controller: list = []     # (stamp_ns, values, level, message) of every status
         self.plant: list = []
         self.filter: list = []
+        #: Per node: when each of its statuses above was published (DDS source stamp, ns
+        #: of the system clock), to tell reports sent after a moment from earlier ones.
+        self.sent_ns: dict = {'controller': [], 'plant': [], 'filter': []}
         self.raw: dict = {t: [] for t in raw}   # topic -> serialized messages
         self.matched: dict = {}
         deep = copy.copy(contract.STREAM_QOS)
@@ -115,8 +118,13 @@ class Observer:
         if imu:
             node.create_subscription(Imu, contract.IMU_TOPIC, lambda m: self.imu_stamps
                                      .append(convert.stamp_to_ns(m.header.stamp)), deep)
+        # Deep too: every node publishes on /diagnostics, and the controller's change reports
+        # can come at every tick; with the contract's depth 10, a burst of them while the
+        # test is busy overwrites another node's report (the plant's final one was lost so).
+        diag_qos = copy.copy(contract.DIAGNOSTICS_QOS)
+        diag_qos.depth = 1000
         node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
-                                 contract.DIAGNOSTICS_QOS)
+                                 diag_qos)
         types = {contract.TRUE_STATE_TOPIC: JointState, contract.ESTIMATE_TOPIC: JointState,
                  contract.VOLTAGE_TOPIC: Float64}
         for topic in raw:
@@ -127,18 +135,17 @@ class Observer:
         self.truth.append((convert.stamp_to_ns(msg.header.stamp),
                            convert.joint_state_to_state(msg)))
 
-    def _on_diag(self, msg):
+    def _on_diag(self, msg, info):
         stamp = convert.stamp_to_ns(msg.header.stamp)
         for status in msg.status:
             level = status.level
             level = level[0] if isinstance(level, bytes) else int(level)   # a byte in rclpy
             entry = (stamp, convert.diagnostic_values(status), level, status.message)
-            if 'control loop' in status.name:
-                self.controller.append(entry)
-            elif 'simulated plant' in status.name:
-                self.plant.append(entry)
-            elif 'complementary filter' in status.name:
-                self.filter.append(entry)
+            for who, name in (('controller', 'control loop'), ('plant', 'simulated plant'),
+                              ('filter', 'complementary filter')):
+                if name in status.name:
+                    getattr(self, who).append(entry)
+                    self.sent_ns[who].append(info['source_timestamp'])
 
     def t_ns(self) -> int:
         """Stamp of the newest state/true sample (0 before the first)."""
@@ -148,6 +155,11 @@ class Observer:
         """The controller's change reports: (tick index, values), in order."""
         return [(tick_index(t), v) for t, v, _, _ in self.controller
                 if v.get('report') == 'change']
+
+    def sent_after(self, who: str, t_ns: int) -> list:
+        """The values of the statuses of ``who`` published after ``t_ns`` (system clock)."""
+        return [v for (_, v, _, _), sent in zip(getattr(self, who), self.sent_ns[who])
+                if sent > t_ns]
 
     def last(self, who: str = 'controller') -> dict:
         entries = getattr(self, who)
@@ -257,17 +269,23 @@ class LockstepRun:
         # report (wall clock) of the controller and of a running filter sent after the
         # end, whose counters therefore cover the whole run.
         obs, filt = self.obs, self.loop.processes.get('filter')
-        seen = {'controller': len(obs.controller), 'filter': len(obs.filter)}
+        ended_ns = time.time_ns()
 
-        def final():
+        def missing():
             plant = obs.last('plant')
-            return (plant.get('phase') == 'finished'
-                    and len(obs.voltages) >= int(plant['commands_received'])
-                    and any(v.get('report') == 'periodic'
-                            for _, v, _, _ in obs.controller[seen['controller']:])
-                    and (filt is None or filt.poll() is not None
-                         or len(obs.filter) > seen['filter']))
-        self.probe.spin_until(final, timeout=WAIT_S, what="the nodes' reports after the end")
+            ticks = [int(v['ticks']) for v in obs.sent_after('controller', ended_ns)
+                     if v.get('report') == 'periodic']
+            return [what for what, ok in (
+                (f'the plant\'s final report (last: {plant})', plant.get('phase') == 'finished'),
+                (f'a command for every period ({len(obs.voltages)})',
+                 len(obs.voltages) >= int(plant.get('commands_received', 1 << 62))),
+                ('a periodic controller report after the end', ticks),
+                (f'a command for every tick ({len(obs.voltages)} of {ticks})',
+                 ticks and len(obs.voltages) >= ticks[-1]),
+                ('a filter report after the end', filt is None or filt.poll() is not None
+                 or obs.sent_after('filter', ended_ns))) if not ok]
+        self.probe.wait(lambda: not missing(), timeout=WAIT_S)
+        assert not missing(), f'after the end, missing: {missing()}\n{self.logs()}'
 
     def pause_quietly(self) -> None:
         """Freeze simulated time and wait until every tick so far has reached the test."""
@@ -452,13 +470,29 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         matched.setdefault('since', time.monotonic())
         if time.monotonic() - matched['since'] < 0.5:
             return
+        # One of each per period of the run (as often as real samples come; more, at the
+        # rate the test spins, floods a loaded machine until the run crawls).
+        if matched.get('at_ns') == obs.t_ns():
+            return
+        matched['at_ns'] = obs.t_ns()
         for topic, (pub, build) in bad.items():
             pub.publish(build(obs.t_ns(), sent[topic] % 3))   # a plausible stamp
             sent[topic] += 1
 
+    def refused(ctrl, source):
+        return sum(int(v) for k, v in ctrl.items() if k.startswith(f'input_rejected:{source}:'))
+
+    def all_counted():   # the last bad messages are counted a moment after the end
+        ctrl, filt = obs.last(), obs.last('filter')
+        return (refused(ctrl, 'imu') == sent[contract.IMU_TOPIC]
+                and refused(ctrl, 'wheel') == sent[contract.WHEEL_TOPIC]
+                and int(filt.get('rejected_non_finite', 0))
+                + int(filt.get('rejected_out_of_range', 0)) == sent[contract.IMU_RAW_TOPIC])
+
     try:
         run.start()
         run.wait_end(during=inject)
+        ros_node.wait(all_counted, timeout=WAIT_S)
     finally:
         codes = run.stop()
     assert all(c == 0 for c in codes.values()), (codes, run.logs())
@@ -487,9 +521,8 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
     # ... and each node said what it refused; the filter let nothing non-finite through.
     ctrl = obs.last()
     for source in ('imu', 'wheel'):
-        refused = sum(int(v) for k, v in ctrl.items()
-                      if k.startswith(f'input_rejected:{source}:'))
-        assert refused == sent[contract.IMU_TOPIC if source == 'imu' else contract.WHEEL_TOPIC]
+        assert refused(ctrl, source) == sent[contract.IMU_TOPIC if source == 'imu'
+                                             else contract.WHEEL_TOPIC], (source, ctrl, sent)
     assert int(ctrl['input_rejected:imu:non_finite']) > 0
     assert int(ctrl['input_rejected:wheel:out_of_range']) > 0
     filt = obs.last('filter')

@@ -96,6 +96,10 @@ class Observer:
         self.matched = {}  # topic -> publishers connected to the test's subscription
         deep = copy.copy(contract.STREAM_QOS)
         deep.depth = 1000  # the test must not lose a sample when it falls behind
+        # /diagnostics too: all nodes publish on it, and a burst of one node's reports while
+        # the test is busy would overwrite another's (e.g. the plant's final one) at depth 10.
+        diag_qos = copy.copy(contract.DIAGNOSTICS_QOS)
+        diag_qos.depth = 1000
 
         def watch(topic):
             self.matched[topic] = 0
@@ -113,7 +117,7 @@ class Observer:
                                      lambda m: self.voltages.append(m.data), deep,
                                      event_callbacks=watch(contract.VOLTAGE_TOPIC)),
             node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
-                                     self._on_diag, contract.DIAGNOSTICS_QOS),
+                                     self._on_diag, diag_qos),
         ]
 
     def close(self):
