@@ -1,9 +1,10 @@
 """Test-session set-up: DDS isolation, hypothesis profiles, the process helpers.
 
 DDS: every test session takes a ROS domain id no other process on this machine is using
-(:func:`_claim_free_domain`) and LOCALHOST discovery, before anything imports rclpy; every
-process the tests start inherits both through the environment. So two suites running at
-once on one machine, a user's own nodes and other machines never see each other.
+(:func:`_claim_free_domains`; it holds the next id too) and LOCALHOST discovery, before
+anything imports rclpy; every process the tests start inherits both through the
+environment. So two suites running at once on one machine, a user's own nodes and other
+machines never see each other.
 
 Hypothesis: ``make test`` loads the ``deterministic`` profile (``derandomize=True``): the
 examples are a function of the test's source, the same on every run, so a failure is
@@ -33,6 +34,9 @@ from hypothesis import HealthCheck, settings
 #: + 249; from d = 102 on those fall in Linux's ephemeral range (32768 and up), where any
 #: socket may hold them, and 0 is every user's default domain.
 TEST_DOMAIN_IDS = range(30, 102)
+#: Domains a session holds: ROS_DOMAIN_ID and the next one (`rwbike demo`, which a test
+#: runs with its default two jobs, puts its second job in ROS_DOMAIN_ID + 1).
+DOMAINS_PER_SESSION = 2
 #: UDP ports of one domain (the port of participant p is 7400 + 250 d + 10 + 2 p, + 1).
 DOMAIN_PORTS = 250
 LOCK_DIR = Path('/tmp')
@@ -52,41 +56,61 @@ def _udp_ports_in_use() -> set[int]:
     return ports
 
 
-def _claim_free_domain() -> tuple[int, int]:
-    """Lock a domain id of :data:`TEST_DOMAIN_IDS` that nothing on this machine uses.
+def _lock_domain(domain: int) -> int | None:
+    """The open lock file of ``domain`` if this process got it and nothing uses the domain.
 
-    An id is taken when its lock file (``/tmp/rwbike-test-domain-<id>.lock``) is held by
+    A domain is taken when its lock file (``/tmp/rwbike-test-domain-<id>.lock``) is held by
     another test session (a ``flock`` ends with the process that holds it, however it
     ends) or when any UDP port of the domain is bound: a DDS participant of someone's
-    nodes, or nodes a killed session left behind. Returns the id and the open lock file,
-    which this session keeps open until it ends.
+    nodes, or of nodes a killed session left behind.
     """
-    start = os.getpid() % len(TEST_DOMAIN_IDS)   # concurrent sessions try different ids first
-    for i in range(len(TEST_DOMAIN_IDS)):
-        domain = TEST_DOMAIN_IDS[(start + i) % len(TEST_DOMAIN_IDS)]
-        try:
-            fd = os.open(LOCK_DIR / f'rwbike-test-domain-{domain}.lock',
-                         os.O_RDWR | os.O_CREAT, 0o666)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+    try:
+        fd = os.open(LOCK_DIR / f'rwbike-test-domain-{domain}.lock', os.O_RDWR | os.O_CREAT,
+                     0o666)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    first_port = 7400 + DOMAIN_PORTS * domain
+    if _udp_ports_in_use() & set(range(first_port, first_port + DOMAIN_PORTS)):
+        os.close(fd)                           # closing releases the lock
+        return None
+    return fd
+
+
+def _claim_free_domains() -> tuple[int, list[int]]:
+    """Lock :data:`DOMAINS_PER_SESSION` consecutive domain ids that nothing else uses.
+
+    Blocks start at multiples of the block size, so two sessions' blocks never overlap.
+    Returns the first id and the open lock files, which this session keeps until it ends.
+    """
+    starts = range(TEST_DOMAIN_IDS.start, TEST_DOMAIN_IDS.stop - DOMAINS_PER_SESSION + 1,
+                   DOMAINS_PER_SESSION)
+    first = os.getpid() % len(starts)          # concurrent sessions try different ones first
+    for i in range(len(starts)):
+        start = starts[(first + i) % len(starts)]
+        locks = []
+        for domain in range(start, start + DOMAINS_PER_SESSION):
+            fd = _lock_domain(domain)
+            if fd is None:
+                break
+            locks.append(fd)
+        if len(locks) == DOMAINS_PER_SESSION:
+            return start, locks
+        for fd in locks:
             os.close(fd)
-            continue
-        first_port = 7400 + DOMAIN_PORTS * domain
-        if _udp_ports_in_use() & set(range(first_port, first_port + DOMAIN_PORTS)):
-            os.close(fd)                       # closing releases the lock
-            continue
-        return domain, fd
-    raise RuntimeError(f'no free ROS domain id in {TEST_DOMAIN_IDS.start}..'
-                       f'{TEST_DOMAIN_IDS.stop - 1}: every one is locked by a test session '
-                       f'or has DDS ports bound (see /tmp/rwbike-test-domain-*.lock)')
+    raise RuntimeError(f'no {DOMAINS_PER_SESSION} free ROS domain ids in '
+                       f'{TEST_DOMAIN_IDS.start}..{TEST_DOMAIN_IDS.stop - 1}: each is locked by '
+                       f'a test session or has DDS ports bound (see '
+                       f'{LOCK_DIR}/rwbike-test-domain-*.lock)')
 
 
 # Before anything imports rclpy: this session's own DDS domain, discovery on this host only.
 # A ROS_DOMAIN_ID of the shell is not kept: it is where the user's own nodes run.
-_DOMAIN_ID, _DOMAIN_LOCK = _claim_free_domain()
+_DOMAIN_ID, _DOMAIN_LOCKS = _claim_free_domains()
 os.environ['ROS_DOMAIN_ID'] = str(_DOMAIN_ID)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
@@ -102,14 +126,15 @@ settings.load_profile('deterministic')
 @pytest.hookimpl(trylast=True)
 def pytest_configure(config):
     """Let ``--hypothesis-seed`` take effect: a derandomizing profile would ignore it."""
-    if config.getoption('--hypothesis-seed') is not None and settings.default.derandomize:
+    if config.getoption('--hypothesis-seed', None) is not None and settings.default.derandomize:
         name = f'{settings.get_current_profile_name()}-seeded'
         settings.register_profile(name, settings.default, derandomize=False)
         settings.load_profile(name)
 
 
 def pytest_report_header(config):
-    return f'ROS_DOMAIN_ID {_DOMAIN_ID} (locked for this session), LOCALHOST discovery'
+    last = _DOMAIN_ID + DOMAINS_PER_SESSION - 1
+    return f'ROS_DOMAIN_ID {_DOMAIN_ID} (ids {_DOMAIN_ID}..{last} locked), LOCALHOST discovery'
 
 
 @pytest.fixture
