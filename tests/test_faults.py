@@ -286,6 +286,24 @@ class LockstepRun:
                  or obs.sent_after('filter', ended_ns))) if not ok]
         self.probe.wait(lambda: not missing(), timeout=WAIT_S)
         assert not missing(), f'after the end, missing: {missing()}\n{self.logs()}'
+        if self.recorder is not None and self.recorder.poll() is None:
+            self.wait_recorded()
+
+    def wait_recorded(self) -> None:
+        """Until the recorder's file holds what the test saw (a recorder stopped while it
+        still has messages queued does not write them; on a loaded machine it lags)."""
+        seen = {contract.TRUE_STATE_TOPIC: self.obs.truth, contract.VOLTAGE_TOPIC:
+                self.obs.voltages, contract.ESTIMATE_TOPIC: self.obs.estimates}
+        want = {_abs(t): len(seen[t]) for t in self.record if t in seen}
+        mcap_file = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
+        have, size = {}, [0]
+
+        def written():   # (the file is read again only when it grew)
+            if mcap_file.exists() and mcap_file.stat().st_size != size[0]:
+                size[0] = mcap_file.stat().st_size
+                have.update(bag.readable_messages(mcap_file))
+            return all(have.get(t, 0) >= n for t, n in want.items())
+        self.probe.wait(written, timeout=WAIT_S)   # (what is missing, the test then says)
 
     def pause_quietly(self) -> None:
         """Freeze simulated time and wait until every tick so far has reached the test."""
