@@ -483,8 +483,8 @@ def test_realtime_balances_while_switching_strategies(tmp_path, ros_node):
             ros_node.spin_for(1.0)
             result = set_parameter(ros_node, 'strategy', name)
             assert result.successful, result.reason
-            ros_node.spin_until(lambda n=name: in_charge(n), timeout=WAIT_S,
-                                what=f'{name} in charge')
+            assert ros_node.wait(lambda n=name: in_charge(n), timeout=WAIT_S), (
+                f'{name} not in charge: {obs.diagnostics}')
         refused = set_parameter(ros_node, 'strategy', 'foo')
         assert not refused.successful and 'lqr' in refused.reason and 'foo' in refused.reason
         assert get_parameter(ros_node, 'strategy') == 'lqr'
