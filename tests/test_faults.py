@@ -657,6 +657,26 @@ def test_controller_killed_the_plant_watchdog_applies_zero_volts(tmp_path, ros_n
         ros_node.spin_until(lambda: obs.last('plant').get('watchdog_active') == 'False'
                             and int(obs.last('plant').get('commands_received', 0)) > 100,
                             timeout=WAIT_S, what='the loop running')
+
+        def frozen_while_driving():
+            # Frozen (SIGSTOP), every command it sent taken: killed only if the last one
+            # drives the motor (on a loaded machine a stale input can make it 0 V a while).
+            sent = len(obs.voltages)
+            assert ros_node.wait(lambda: len(obs.voltages) >= sent + 5
+                                 and all(v != 0.0 for v in obs.voltages[-5:]),
+                                 timeout=WAIT_S), f'not driving the motor: {obs.last()}'
+            loop.pause('controller')
+            counts = []
+
+            def quiet():
+                counts.append(len(obs.voltages))
+                return len(counts) > 10 and len(set(counts[-10:])) == 1
+            ros_node.spin_until(quiet, timeout=WAIT_S, what='the commands before the pause')
+            if obs.voltages[-1] != 0.0:
+                return True
+            loop.resume('controller')
+            return False
+        ros_node.spin_until(frozen_while_driving, timeout=WAIT_S, what='a driving command')
         os.kill(loop.processes['controller'].pid, signal.SIGKILL)
         loop.processes['controller'].wait(timeout=WAIT_S)
         killed_at, reports_at = len(obs.truth), len(obs.plant)
@@ -913,10 +933,13 @@ def test_disarm_stops_the_motor_until_armed_again(processes, ros_node):
     off = call_trigger(ros_node, '/controller/disarm')
     assert off.success and off.message == 'disarmed'
     n = len(obs.voltages)
+    # Commands computed before the disarm can still be on their way: 20 in a row at 0 V
+    # are waited for (and auto-arm does not re-arm: they would not come).
     feed_until(lambda: len(obs.voltages) > n + 20
-               and obs.last().get('supervisor_state') == 'DISARMED', 'disarmed')
-    assert all(v == 0.0 for v in obs.voltages[-20:])   # and auto-arm does not re-arm
+               and obs.last().get('supervisor_state') == 'DISARMED'
+               and all(v == 0.0 for v in obs.voltages[-20:]), 'disarmed: 20 commands at 0 V')
     on = call_trigger(ros_node, '/controller/arm')
     assert on.success and on.message == 'armed (was disarmed)', on.message
-    feed_until(lambda: obs.voltages[-1] == want, 'armed again')
-    assert obs.last()['arms'] == '2'
+    # (The report that counts the second arming comes with the next diagnostics period.)
+    feed_until(lambda: obs.voltages[-1] == want and obs.last().get('arms') == '2',
+               'armed again, and reported')
