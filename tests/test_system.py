@@ -42,7 +42,7 @@ SETTLED_DEG = 0.2             # |tilt| at the end of a run that has settled
 #: How long the test waits (wall clock) for things that normally take a second or two.
 WAIT_S = 30.0
 #: The controller's lockstep_wait_timeout_s in these runs (s, wall clock): no tick may be
-#: computed without its samples, so no load may reach it.
+#: computed without its samples, so it is far beyond any wait seen on a loaded machine.
 LOCKSTEP_WAIT_S = 10.0
 
 #: Wall-clock time spent in each lockstep run, reported at the end of the session.
@@ -448,8 +448,10 @@ def test_lockstep_is_faster_than_real_time(tmp_path_factory, ros_node, strategy)
     # Lockstep waits for nothing but the loop itself, so it runs faster than real time
     # whenever the loop needs less than one CPU second per simulated second. That ratio is
     # asserted: CPU time of the three processes over the run, which other load on the
-    # machine does not change. The wall-clock ratio does change with load (1x on a busy
-    # machine is no defect): it is printed at the end of the session and in `make bench`.
+    # machine changes little (3-4 idle, 2 with two suites and two busy loops on 2 cores:
+    # timers and DDS heartbeats cost CPU per wall second). The wall-clock ratio changes
+    # with load (0.3x was seen): it is printed at the end of the session, and measured by
+    # `make bench`.
     run = cached_run(tmp_path_factory, ros_node, strategy, 'ideal', 1.0, 3.0)
     # (Measured from the first to the last state/true the test took while the plant ran:
     # the test cannot lag the loop by more than the writers' depth, 1 s of samples.)
