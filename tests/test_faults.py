@@ -91,6 +91,9 @@ class Observer:
         self.controller: list = []     # (stamp_ns, values, level, message) of every status
         self.plant: list = []
         self.filter: list = []
+        #: Per node: when each of its statuses above was published (DDS source stamp, ns
+        #: of the system clock), to tell reports sent after a moment from earlier ones.
+        self.sent_ns: dict = {'controller': [], 'plant': [], 'filter': []}
         self.raw: dict = {t: [] for t in raw}   # topic -> serialized messages
         self.matched: dict = {}
         deep = copy.copy(contract.STREAM_QOS)
@@ -115,8 +118,13 @@ class Observer:
         if imu:
             node.create_subscription(Imu, contract.IMU_TOPIC, lambda m: self.imu_stamps
                                      .append(convert.stamp_to_ns(m.header.stamp)), deep)
+        # Deep too: every node publishes on /diagnostics, and the controller's change reports
+        # can come at every tick; with the contract's depth 10, a burst of them while the
+        # test is busy overwrites another node's report (the plant's final one was lost so).
+        diag_qos = copy.copy(contract.DIAGNOSTICS_QOS)
+        diag_qos.depth = 1000
         node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
-                                 contract.DIAGNOSTICS_QOS)
+                                 diag_qos)
         types = {contract.TRUE_STATE_TOPIC: JointState, contract.ESTIMATE_TOPIC: JointState,
                  contract.VOLTAGE_TOPIC: Float64}
         for topic in raw:
@@ -127,18 +135,17 @@ class Observer:
         self.truth.append((convert.stamp_to_ns(msg.header.stamp),
                            convert.joint_state_to_state(msg)))
 
-    def _on_diag(self, msg):
+    def _on_diag(self, msg, info):
         stamp = convert.stamp_to_ns(msg.header.stamp)
         for status in msg.status:
             level = status.level
             level = level[0] if isinstance(level, bytes) else int(level)   # a byte in rclpy
             entry = (stamp, convert.diagnostic_values(status), level, status.message)
-            if 'control loop' in status.name:
-                self.controller.append(entry)
-            elif 'simulated plant' in status.name:
-                self.plant.append(entry)
-            elif 'complementary filter' in status.name:
-                self.filter.append(entry)
+            for who, name in (('controller', 'control loop'), ('plant', 'simulated plant'),
+                              ('filter', 'complementary filter')):
+                if name in status.name:
+                    getattr(self, who).append(entry)
+                    self.sent_ns[who].append(info['source_timestamp'])
 
     def t_ns(self) -> int:
         """Stamp of the newest state/true sample (0 before the first)."""
@@ -148,6 +155,11 @@ class Observer:
         """The controller's change reports: (tick index, values), in order."""
         return [(tick_index(t), v) for t, v, _, _ in self.controller
                 if v.get('report') == 'change']
+
+    def sent_after(self, who: str, t_ns: int) -> list:
+        """The values of the statuses of ``who`` published after ``t_ns`` (system clock)."""
+        return [v for (_, v, _, _), sent in zip(getattr(self, who), self.sent_ns[who])
+                if sent > t_ns]
 
     def last(self, who: str = 'controller') -> dict:
         entries = getattr(self, who)
@@ -173,6 +185,20 @@ def call_trigger(probe, service: str) -> Trigger.Response:
         return future.result()
     finally:
         probe.node.destroy_client(client)
+
+
+def publish_push(probe, obs, pub, msg, count: int) -> None:
+    """Publish a push until the plant's /diagnostics count ``count`` pushes received.
+
+    The writer sees the match a moment before the plant's reader does, and a sample sent in
+    between is dropped; so it is sent again if the plant has not counted it after a while.
+    """
+    for _ in range(3):
+        pub.publish(msg)
+        if probe.wait(lambda: int(obs.last('plant').get('pushes_received', 0)) >= count,
+                      timeout=5.0):
+            return
+    raise AssertionError(f'the plant did not count push {count} in /diagnostics')
 
 
 def wait_recorder(processes, recorder, topics, what: str) -> None:
@@ -238,7 +264,46 @@ class LockstepRun:
             return self.over()
         self.probe.spin_until(done, timeout=WAIT_S + 20 * self.duration_s, what='the run')
         assert self.loop.wait_plant(timeout_s=WAIT_S) == 0, self.logs()
-        self.probe.spin_for(0.5)   # the last commands and diagnostics
+        # The nodes' last words come after the plant has ended, later on a loaded machine:
+        # the plant's final report, a command for every period it counted, and a periodic
+        # report (wall clock) of the controller and of a running filter sent after the
+        # end, whose counters therefore cover the whole run.
+        obs, filt = self.obs, self.loop.processes.get('filter')
+        ended_ns = time.time_ns()
+
+        def missing():
+            plant = obs.last('plant')
+            ticks = [int(v['ticks']) for v in obs.sent_after('controller', ended_ns)
+                     if v.get('report') == 'periodic']
+            return [what for what, ok in (
+                (f'the plant\'s final report (last: {plant})', plant.get('phase') == 'finished'),
+                (f'a command for every period ({len(obs.voltages)})',
+                 len(obs.voltages) >= int(plant.get('commands_received', 1 << 62))),
+                ('a periodic controller report after the end', ticks),
+                (f'a command for every tick ({len(obs.voltages)} of {ticks})',
+                 ticks and len(obs.voltages) >= ticks[-1]),
+                ('a filter report after the end', filt is None or filt.poll() is not None
+                 or obs.sent_after('filter', ended_ns))) if not ok]
+        self.probe.wait(lambda: not missing(), timeout=WAIT_S)
+        assert not missing(), f'after the end, missing: {missing()}\n{self.logs()}'
+        if self.recorder is not None and self.recorder.poll() is None:
+            self.wait_recorded()
+
+    def wait_recorded(self) -> None:
+        """Until the recorder's file holds what the test saw (a recorder stopped while it
+        still has messages queued does not write them; on a loaded machine it lags)."""
+        seen = {contract.TRUE_STATE_TOPIC: self.obs.truth, contract.VOLTAGE_TOPIC:
+                self.obs.voltages, contract.ESTIMATE_TOPIC: self.obs.estimates}
+        want = {_abs(t): len(seen[t]) for t in self.record if t in seen}
+        mcap_file = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
+        have, size = {}, [0]
+
+        def written():   # (the file is read again only when it grew)
+            if mcap_file.exists() and mcap_file.stat().st_size != size[0]:
+                size[0] = mcap_file.stat().st_size
+                have.update(bag.readable_messages(mcap_file))
+            return all(have.get(t, 0) >= n for t, n in want.items())
+        self.probe.wait(written, timeout=WAIT_S)   # (what is missing, the test then says)
 
     def pause_quietly(self) -> None:
         """Freeze simulated time and wait until every tick so far has reached the test."""
@@ -423,13 +488,29 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         matched.setdefault('since', time.monotonic())
         if time.monotonic() - matched['since'] < 0.5:
             return
+        # One of each per period of the run (as often as real samples come; more, at the
+        # rate the test spins, floods a loaded machine until the run crawls).
+        if matched.get('at_ns') == obs.t_ns():
+            return
+        matched['at_ns'] = obs.t_ns()
         for topic, (pub, build) in bad.items():
             pub.publish(build(obs.t_ns(), sent[topic] % 3))   # a plausible stamp
             sent[topic] += 1
 
+    def refused(ctrl, source):
+        return sum(int(v) for k, v in ctrl.items() if k.startswith(f'input_rejected:{source}:'))
+
+    def all_counted():   # the last bad messages are counted a moment after the end
+        ctrl, filt = obs.last(), obs.last('filter')
+        return (refused(ctrl, 'imu') == sent[contract.IMU_TOPIC]
+                and refused(ctrl, 'wheel') == sent[contract.WHEEL_TOPIC]
+                and int(filt.get('rejected_non_finite', 0))
+                + int(filt.get('rejected_out_of_range', 0)) == sent[contract.IMU_RAW_TOPIC])
+
     try:
         run.start()
         run.wait_end(during=inject)
+        ros_node.wait(all_counted, timeout=WAIT_S)
     finally:
         codes = run.stop()
     assert all(c == 0 for c in codes.values()), (codes, run.logs())
@@ -458,9 +539,8 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
     # ... and each node said what it refused; the filter let nothing non-finite through.
     ctrl = obs.last()
     for source in ('imu', 'wheel'):
-        refused = sum(int(v) for k, v in ctrl.items()
-                      if k.startswith(f'input_rejected:{source}:'))
-        assert refused == sent[contract.IMU_TOPIC if source == 'imu' else contract.WHEEL_TOPIC]
+        assert refused(ctrl, source) == sent[contract.IMU_TOPIC if source == 'imu'
+                                             else contract.WHEEL_TOPIC], (source, ctrl, sent)
     assert int(ctrl['input_rejected:imu:non_finite']) > 0
     assert int(ctrl['input_rejected:wheel:out_of_range']) > 0
     filt = obs.last('filter')
@@ -577,12 +657,36 @@ def test_controller_killed_the_plant_watchdog_applies_zero_volts(tmp_path, ros_n
         ros_node.spin_until(lambda: obs.last('plant').get('watchdog_active') == 'False'
                             and int(obs.last('plant').get('commands_received', 0)) > 100,
                             timeout=WAIT_S, what='the loop running')
+
+        def frozen_while_driving():
+            # Frozen (SIGSTOP), every command it sent taken: killed only if the last one
+            # drives the motor (on a loaded machine a stale input can make it 0 V a while).
+            sent = len(obs.voltages)
+            assert ros_node.wait(lambda: len(obs.voltages) >= sent + 5
+                                 and all(v != 0.0 for v in obs.voltages[-5:]),
+                                 timeout=WAIT_S), f'not driving the motor: {obs.last()}'
+            loop.pause('controller')
+            counts = []
+
+            def quiet():
+                counts.append(len(obs.voltages))
+                return len(counts) > 10 and len(set(counts[-10:])) == 1
+            ros_node.spin_until(quiet, timeout=WAIT_S, what='the commands before the pause')
+            if obs.voltages[-1] != 0.0:
+                return True
+            loop.resume('controller')
+            return False
+        ros_node.spin_until(frozen_while_driving, timeout=WAIT_S, what='a driving command')
         os.kill(loop.processes['controller'].pid, signal.SIGKILL)
         loop.processes['controller'].wait(timeout=WAIT_S)
         killed_at, reports_at = len(obs.truth), len(obs.plant)
-        ros_node.spin_until(lambda: obs.last('plant').get('watchdog_active') == 'True',
-                            timeout=WAIT_S, what='the watchdog')
-        ros_node.spin_for(0.5)
+
+        def held_a_while():   # three reports (0.1 s apart) and 20 samples since the trip
+            held = [v for _, v, _, _ in obs.plant[reports_at:] if v['watchdog_active'] == 'True']
+            return len(held) >= 3 and sum(
+                t >= seconds_to_ns(held[0]['watchdog_tripped_at_s'])
+                for t, _ in obs.truth[killed_at:]) >= 20
+        ros_node.spin_until(held_a_while, timeout=WAIT_S, what='the watchdog holding 0 V')
     finally:
         codes = loop.stop()
     assert codes['plant'] == 0 and codes['controller'] == -signal.SIGKILL, codes
@@ -625,8 +729,8 @@ def test_push_beyond_recovery_is_fallen_at_zero_volts_and_rearms_once_upright(
         run.start()
         ros_node.spin_until(lambda: obs.truth and push_pub.get_subscription_count() >= 1,
                             timeout=WAIT_S, what='the run and the push subscription')
-        ros_node.spin_for(0.5)   # the plant's reader matches a moment after the writer does
-        push_pub.publish(convert.push_msg(40.0, START_NS + 500_000_000))   # a hard kick
+        publish_push(ros_node, obs, push_pub, convert.push_msg(40.0, START_NS + 500_000_000),
+                     count=1)   # a hard kick
 
         def fallen():
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FALLEN']
@@ -689,14 +793,20 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
                       controller_params={'lockstep_wait_timeout_s': 5.0})
     mcap_file = run.bag_dir / 'run_0.mcap'
     killed = {}
+    scanned = {'size': 0}
 
     def kill_recorder():
-        if killed or not obs.truth:
+        # Killed once two chunks holding 100 state/true samples are on disk: a condition on
+        # the file, however fast the run goes (the file is read again only when it grew).
+        if killed or not obs.truth or not mcap_file.exists():
             return
-        on_disk = scan_mcap(mcap_file) if mcap_file.exists() and \
-            mcap_file.stat().st_size else None
-        if on_disk is None or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
-                                                          0) < 100:
+        size = mcap_file.stat().st_size
+        if size == scanned['size']:
+            return
+        scanned['size'] = size
+        on_disk = scan_mcap(mcap_file)
+        if on_disk.chunks < 2 or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
+                                                             0) < 100:
             return
         os.kill(run.recorder.pid, signal.SIGKILL)
         killed['flushed'] = sum(on_disk.topic_counts().values())
@@ -754,7 +864,7 @@ def test_time_going_back_resets_the_filter_and_the_controller(processes, ros_nod
     node = ros_node.node
     raw = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
     wheel = node.create_publisher(JointState, contract.WHEEL_TOPIC, contract.STREAM_QOS)
-    obs = Observer(ros_node)
+    obs = Observer(ros_node, imu=True)
     processes.start('rwbike_imu', 'complementary_filter',
                     params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.2})
     processes.start('rwbike_control', 'controller',
@@ -768,13 +878,20 @@ def test_time_going_back_resets_the_filter_and_the_controller(processes, ros_nod
     tilt = math.radians(1.0)
     accel = [0.0, 9.81 * math.sin(tilt), 9.81 * math.cos(tilt)]
 
+    published = [0]
+
     def play(t0_ns, n):
         for i in range(n):
             t = t0_ns + i * 5_000_000
             raw.publish(convert.raw_imu(accel, [0.0, 0.0, 0.0], t))
             if i % 2 == 0:
                 wheel.publish(convert.wheel_to_joint_state(0.1 * i, 2.0, t))
+            published[0] += 1
             ros_node.spin_for(0.004)
+            # Never more than 50 samples ahead of the filter's output (the streams keep
+            # 100): a filter descheduled on a loaded machine must not lose any.
+            ros_node.spin_until(lambda: len(obs.imu_stamps) >= published[0] - 50,
+                                timeout=WAIT_S, what='the filter keeping up')
 
     play(20 * START_NS, 300)       # 1.5 s of data ...
     ros_node.spin_until(lambda: obs.last('filter').get('accepted') == '300',
@@ -816,10 +933,13 @@ def test_disarm_stops_the_motor_until_armed_again(processes, ros_node):
     off = call_trigger(ros_node, '/controller/disarm')
     assert off.success and off.message == 'disarmed'
     n = len(obs.voltages)
+    # Commands computed before the disarm can still be on their way: 20 in a row at 0 V
+    # are waited for (and auto-arm does not re-arm: they would not come).
     feed_until(lambda: len(obs.voltages) > n + 20
-               and obs.last().get('supervisor_state') == 'DISARMED', 'disarmed')
-    assert all(v == 0.0 for v in obs.voltages[-20:])   # and auto-arm does not re-arm
+               and obs.last().get('supervisor_state') == 'DISARMED'
+               and all(v == 0.0 for v in obs.voltages[-20:]), 'disarmed: 20 commands at 0 V')
     on = call_trigger(ros_node, '/controller/arm')
     assert on.success and on.message == 'armed (was disarmed)', on.message
-    feed_until(lambda: obs.voltages[-1] == want, 'armed again')
-    assert obs.last()['arms'] == '2'
+    # (The report that counts the second arming comes with the next diagnostics period.)
+    feed_until(lambda: obs.voltages[-1] == want and obs.last().get('arms') == '2',
+               'armed again, and reported')
