@@ -76,23 +76,63 @@ def test_calibration_at_rest_removes_the_gyro_bias_at_any_tilt(tilt_deg):
     assert np.mean([e.roll for e in est[250:]]) == pytest.approx(tilt, abs=math.radians(0.1))
 
 
-def test_calibration_is_refused_when_the_robot_moves():
-    # A bike falling from 2° without control: the gyro ramps, the calibration must not take
-    # the mean rate for a bias.
-    f = ComplementaryFilter(FilterConfig(calibration_duration_s=0.5,
-                                         initial_gyro_bias_rad_s=0.004))
-    tilt, rate = math.radians(2.0), 0.0
-    samples = []
-    for _ in range(150):
+def falling(n, tilt_deg=2.0, rate=0.0):
+    """Samples of a bike falling from ``tilt_deg`` without control (the gyro ramps)."""
+    tilt, out = math.radians(tilt_deg), []
+    for _ in range(n):
         acc = 22.0 * math.sin(tilt)
-        samples.append((sensors.specific_force(tilt, rate, acc, 0.25, G),
-                        np.array([rate, 0.0, 0.0])))
+        out.append((sensors.specific_force(tilt, rate, acc, 0.25, G), np.array([rate, 0.0, 0.0])))
         rate += acc * 0.005
         tilt += rate * 0.005
-    feed(f, samples)
-    assert f.calibration.state == 'refused'
-    assert f.calibration.gyro_std_rad_s > 0.03
+    return out
+
+
+def drifting(n, rate=0.02, bias=0.0):
+    """Samples of a bike tipping over slowly and steadily at ``rate`` (a steady gyro)."""
+    out = []
+    for k in range(n):
+        a, _ = at_rest(0.01 + rate * k * 0.005)
+        out.append((a, np.array([rate + bias, 0.0, 0.0])))
+    return out
+
+
+def resting(n, tilt_deg=2.0, bias=0.02, seed=1):
+    """Noisy samples of a bike held still at ``tilt_deg``, the gyro biased by ``bias``."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        a, w = at_rest(math.radians(tilt_deg), bias=bias)
+        out.append((a + rng.normal(0, 0.03, 3), w + rng.normal(0, 0.005, 3)))
+    return out
+
+
+@pytest.mark.parametrize('motion, why', [
+    (falling(150), 'gyro std'),                 # a bike falling from 2°
+    (drifting(150), 'tilt drift'),              # a steady drift: the gyro alone looks still
+])
+def test_calibration_on_a_moving_bike_is_refused_and_retried(motion, why):
+    # The calibration must not take the mean rate of a moving bike for a bias: the window
+    # is refused, the estimates stay not valid, and the next window starts.
+    f = ComplementaryFilter(FilterConfig(calibration_duration_s=0.5,
+                                         initial_gyro_bias_rad_s=0.004))
+    est = feed(f, motion)
+    assert f.calibration.state == 'running' and f.calibration.refusals == 1
+    assert why in f.calibration.last_refusal, f.calibration.last_refusal
+    assert not any(e.calibrated for e in est) and not f.calibrated
     assert f.gyro_bias[0] == 0.004
+    # Then held still: the next window that is all at rest is accepted, with the true bias.
+    est = feed(f, resting(400, tilt_deg=2.0, bias=0.02), t0=T0 + len(motion) * DT_NS)
+    assert f.calibration.state == 'done' and est[-1].calibrated
+    assert f.gyro_bias[0] == pytest.approx(0.02, abs=0.001)
+    assert f.calibration.windows == f.calibration.refusals + 1
+
+
+def test_a_window_that_spans_the_motion_and_the_rest_is_refused_too():
+    f = ComplementaryFilter(FilterConfig(calibration_duration_s=1.0))
+    est = feed(f, drifting(100) + resting(400))     # 0.5 s of drift, then at rest
+    assert f.calibration.refusals == 1 and f.calibration.state == 'done'
+    first_valid = next(i for i, e in enumerate(est) if e.calibrated)
+    assert first_valid > 200 + 100, 'the accepted window is all at rest'
 
 
 def test_bias_is_tracked_at_rest_after_start_up():

@@ -118,6 +118,23 @@ def test_lockstep_tick_with_its_samples_already_there_runs_at_once():
     assert not tick.stale
 
 
+def test_a_sample_not_yet_valid_completes_the_tick_and_marks_it_not_ready():
+    # imu/data of a filter still calibrating: the lockstep tick must still be computed (the
+    # loop goes on), but the tick says the imu is not ready, until a valid sample comes.
+    a = assembler('imu')
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
+    a.offer(WHEEL, 10 * MS, lambda: (0.0, 0.0))
+    assert s.on_tick(10 * MS, wall_s=0.0) == []
+    assert a.offer(IMU, 10 * MS, lambda: (0.03, 0.0), FRAME_ID, valid=False) is None
+    tick, = s.on_sample()
+    assert tick.t_ns == 10 * MS and not tick.stale and tick.not_ready == (IMU,)
+    np.testing.assert_array_equal(tick.state, [0.03, 0.0, 0.0, 0.0])
+    a.offer(IMU, 20 * MS, lambda: (0.03, 0.0), FRAME_ID)
+    a.offer(WHEEL, 20 * MS, lambda: (0.0, 0.0))
+    tick, = s.on_tick(20 * MS, wall_s=0.0)
+    assert tick.not_ready == ()
+
+
 def test_pending_tick_times_out_on_the_wall_clock_and_is_stale():
     a = assembler()
     s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)

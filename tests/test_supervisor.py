@@ -20,6 +20,7 @@ from rwbike_control.supervisor import (
     FAULT_FALLBACK_LATCHED,
     FAULT_FALLEN,
     FAULT_INVALID_STATE,
+    FAULT_NOT_READY,
     FAULT_TILT_UNRECOVERABLE,
     REASON_DECODE,
     REASON_NON_FINITE,
@@ -322,6 +323,26 @@ def test_stale_source_faults_within_one_period_and_recovers(sensing):
     assert out.state is SupervisorState.ARMED and out.voltage == SCRIPTED_VOLTAGE
     assert out.counters['recoveries'] == 1
     assert sup.strategy.resets[-1][1] == 0.0
+
+
+def test_inputs_not_ready_give_zero_volts_no_arming_and_a_fault_that_clears():
+    # A filter calibrating (imu/data flagged not valid): fresh data, but not to act on.
+    sup = make(required_sources=sources_for_sensing('imu'))
+    for t in times(5):
+        feed(sup, t)
+        out = sup.tick(t, upright(), not_ready=(SOURCE_IMU,))
+        assert out.state is SupervisorState.DISARMED and out.voltage == 0.0
+        assert out.faults == (f'{FAULT_NOT_READY}:{SOURCE_IMU}',) and out.level == 'WARN'
+    ok, message = sup.request_arm(t)
+    assert not ok and 'imu not valid yet' in message
+    out = step(sup, t + DT, upright())          # valid from now on: arms by itself
+    assert out.state is SupervisorState.ARMED and out.voltage == SCRIPTED_VOLTAGE
+    # A filter restarted while armed: FAULT at 0 V, recovered once valid again.
+    feed(sup, t + 2 * DT)
+    out = sup.tick(t + 2 * DT, upright(), not_ready=(SOURCE_IMU,))
+    assert out.state is SupervisorState.FAULT and out.voltage == 0.0
+    out = step(sup, t + 3 * DT, upright())
+    assert out.state is SupervisorState.ARMED and out.counters['recoveries'] == 1
 
 
 def test_stale_timeout_is_exact_in_nanoseconds():

@@ -1,5 +1,6 @@
-# Default parameters of the controller node (`ros2 run rwbike_control controller`).
-# Load with `--ros-args --params-file <this file>`; docs/nodes.md describes every parameter.
+# Parameters of the controller node (`ros2 run rwbike_control controller`) in the rwbike
+# loop: every value here is the node's own default, restated; tune here. Load with
+# `--ros-args --params-file <this file>`; docs/nodes.md describes every parameter.
 # `/**` matches the node whatever its name or namespace. Doubles must be written as doubles
 # (`100.0`, not `100`): a parameter's type is fixed by its default.
 # use_sim_time is not set here: it follows the plant's mode (true for lockstep), which the

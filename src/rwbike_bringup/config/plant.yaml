@@ -1,8 +1,9 @@
 # Parameters of the simulated plant (`ros2 run rwbike_plant sim`) in the rwbike loop.
-# Load with `--ros-args --params-file <this file>`. Set here: what the run is and what must
-# agree with the controller (controller.yaml: rate_hz = 1 / control_period_s, voltage_limit_v
-# = supply_voltage_v). The model parameters (the preset's), the sensor noise and bias keep
-# the node's own defaults; docs/nodes.md lists every parameter.
+# Load with `--ros-args --params-file <this file>`. Every value here is the node's own
+# default, restated because the loop depends on it: what the run is and what must agree with
+# the controller (controller.yaml: rate_hz = 1 / control_period_s, voltage_limit_v =
+# supply_voltage_v); tune here. The model parameters (the preset's), the sensor noise and
+# bias keep the node's own defaults; docs/nodes.md lists every parameter.
 # mode, initial_tilt_deg and duration_s are what a run usually changes: the launch file and
 # rwbike_bringup.loop pass them on the command line, which overrides this file.
 /**:
@@ -20,4 +21,5 @@
     supply_voltage_v: 12.0    # commands are clipped to +- this (V)
     noise_seed: 0             # same seed, same sensor noise: lockstep runs repeat exactly
     wait_for: auto            # auto | ideal | imu: which subscribers make the controller "there"
-    hold_until_controller: true  # realtime: hold the bike still until the controller is there
+    hold_until_controller: true  # hold the bike still until the controller is ready (and acts)
+    min_hold_s: 1.5           # ... and at least this long: the filter calibrates meanwhile

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from rwbike_control.sensing import SENSING_MODES as SENSING
 from rwbike_control.strategies import STRATEGIES
-from rwbike_plant.sim_node import MODES
+from rwbike_plant.sim_params import MODES
 
 #: (package, executable, params file) of each node of the loop, in start order.
 NODES = {

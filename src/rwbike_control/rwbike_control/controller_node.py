@@ -22,6 +22,14 @@ CPU time (:mod:`rwbike_control.fault_injection`), so the host's load cannot make
 deterministic run fall back. ``fault_injection`` (``fail``, ``slow``) is a test and
 diagnostic tool that makes the strategy's solves fail or overrun.
 
+``controller/ready`` (``std_msgs/Bool``, latched: ``contract.READY_QOS``) is True while the
+controller acts — the supervisor is armed, so every required input is fresh and valid, and
+a command goes out every tick — and False otherwise; it is published False at start and on
+every change (evaluated at each tick). The plant holds the bike until it has seen True and
+a command after it. An ``imu/data`` estimate flagged not yet valid (the filter calibrates,
+``convert.imu_estimate_valid``) is kept — it completes a pending lockstep tick, so the
+loop goes on with 0 V — but not acted on: ``not_ready:imu``, no arming, ready False.
+
 ``/diagnostics`` carries one status ``controller: control loop``: every
 ``diagnostics_period_s`` of wall time (``report: periodic``), and at each tick whose
 supervisor outcome differs from the tick before (``report: change``, stamped with the
@@ -29,7 +37,8 @@ tick's time), so each transition is in a recorded bag at the tick it happened.
 
 The node only maps messages and parameters: sample checks and the tick rule are
 :mod:`rwbike_control.sensing`, strategy switching and rebuilds :mod:`rwbike_control.switching`,
-the safety rules :mod:`rwbike_control.supervisor`. Topics, QoS, frames and conversions come
+the safety rules :mod:`rwbike_control.supervisor`, the parameters
+:mod:`rwbike_control.controller_params`. Topics, QoS, frames and conversions come
 from :mod:`rwbike_msgs_py`; parameters are declared and validated with
 :mod:`rwbike_msgs_py.params`. ``docs/nodes.md`` lists them all.
 """
@@ -47,37 +56,29 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from rwbike_msgs_py import contract, convert, params, shutdown
-from rwbike_plant.model import PRESETS
 
+from . import controller_params
 from . import supervisor as sup
-from .fault_injection import FAULT_INJECTION_MODES, FaultInjectingStrategy
+from .fault_injection import FaultInjectingStrategy
 from .sensing import (
     FRAME,
     IMU,
     INVALID,
     OLD_STAMP,
     REJECTION_REASONS,
-    SENSING_MODES,
     TRUE_STATE,
     WHEEL,
     StateAssembler,
     Tick,
     TickScheduler,
 )
-from .strategies import STRATEGIES, Strategy
-from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
-from .switching import (
-    HORIZON_RANGE,
-    MAX_VOLTAGE_LIMIT_V,
-    NMPC_SOLVERS,
-    SETTING_NAMES,
-    StrategySettings,
-    StrategySwitcher,
-)
+from .strategies import Strategy
+from .strategies.base import PAPER_VOLTAGE_LIMIT_V
+from .switching import SETTING_NAMES, StrategySettings, StrategySwitcher
 
 #: How often, per wait timeout, a pending lockstep tick is checked against it (wall clock).
 _WATCHDOG_CHECKS_PER_TIMEOUT = 5
@@ -94,13 +95,6 @@ _REJECTION_KIND = {
     FRAME: FRAME,
     sup.REASON_STAMP_REPEATED: OLD_STAMP, sup.REASON_STAMP_BACKWARDS: OLD_STAMP,
 }
-#: Supervisor settings that are node parameters (name -> SupervisorConfig field).
-_SUPERVISOR_PARAMS = ('auto_arm', 'arm_tilt_limit_deg', 'recoverable_tilt_deg',
-                      'stale_timeout_s', 'fall_tilt_limit_deg', 'fall_time_s')
-
-
-def _check_q_diag(value) -> str | None:
-    return None if len(value) == 4 else f'needs 4 entries (Q = diag(q_diag)), got {len(value)}'
 
 
 def _value_problem(source: str, values: tuple) -> tuple[str, str]:
@@ -113,11 +107,6 @@ def _value_problem(source: str, values: tuple) -> tuple[str, str]:
         return sup.sample_problem({'wheel_angle': values[0], 'wheel_speed': values[1]},
                                   {'wheel_speed': sup.WHEEL_SPEED_LIMIT_RAD_S})
     return sup.state_problem(values)
-
-
-def _exact_s(t_ns: int) -> str:
-    """A time in ns as exact decimal seconds (a float holds epoch times to ~0.2 us only)."""
-    return f'{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}'
 
 
 class ControllerNode(Node):
@@ -171,6 +160,12 @@ class ControllerNode(Node):
         self._voltage_pub = None
         if not self._waiting_for:
             self._offer_command_topic()
+        # controller/ready: False until the supervisor drives the motor (latched, so a plant
+        # started later reads it at once).
+        self._ready = False
+        self._ready_pub = self.create_publisher(Bool, contract.CONTROLLER_READY_TOPIC,
+                                                contract.READY_QOS)
+        self._ready_pub.publish(Bool(data=False))
         self.create_service(Trigger, '~/arm', self._on_arm)
         self.create_service(Trigger, '~/disarm', self._on_disarm)
         # The control timer is on the node clock (sim time in lockstep: it fires when /clock
@@ -196,61 +191,7 @@ class ControllerNode(Node):
     # --- parameters ------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
         p = params.rules(self)
-        p.declare('strategy', 'lqr', 'Control strategy; switchable at run time (bumpless, '
-                  'applied at the next tick).', choices=STRATEGIES)
-        p.declare('sensing', 'imu', 'State source: imu = imu/data (tilt, tilt rate) + '
-                  'wheel/joint_states (wheel angle, speed); ideal = state/true.',
-                  choices=SENSING_MODES, read_only=True)
-        p.declare('rate_hz', 100.0, 'Control rate (Hz) on the node clock; the strategies are '
-                  'designed for δ = 1/rate_hz, which must equal the plant\'s control period.',
-                  range=(0.0, 1000.0), min_exclusive=True, read_only=True)
-        p.declare('preset', 'paper', 'Model preset the strategies are designed with.',
-                  choices=tuple(PRESETS))
-        p.declare('q_diag', [float(v) for v in PAPER_Q_DIAG],
-                  'Diagonal of the state weight Q for [tilt, tilt_rate, wheel_angle, '
-                  'wheel_speed] (each >= 0).', range=(0.0, None), check=_check_q_diag)
-        p.declare('r', PAPER_R, 'Input weight R (> 0, per V²).', range=(0.0, None),
-                  min_exclusive=True)
-        p.declare('horizon', PAPER_HORIZON, 'MPC prediction horizon N (steps of δ).',
-                  range=HORIZON_RANGE)
-        p.declare('voltage_limit_v', PAPER_VOLTAGE_LIMIT_V,
-                  'Motor voltage bound |V| <= voltage_limit_v (V).',
-                  range=(0.0, MAX_VOLTAGE_LIMIT_V), min_exclusive=True)
-        p.declare('nmpc_solver', 'sqp', 'NLP solver of the NMPC: sqp (CasADi sqpmethod with '
-                  'qrqp, the paper\'s method) or ipopt.', choices=tuple(NMPC_SOLVERS))
-        p.declare('lockstep_wait_timeout_s', 0.5, 'Lockstep only: longest wall-clock wait (s) '
-                  'of a tick for its samples; then it is computed with what is there (counted '
-                  'in stale_ticks; the supervisor judges how old that is, on sim time).',
-                  range=(0.0, 60.0), min_exclusive=True)
-        defaults = sup.SupervisorConfig()
-        # The fall limit first: the arm and recoverable limits must be below it.
-        p.declare('fall_tilt_limit_deg', defaults.fall_tilt_limit_deg, '|tilt| beyond this '
-                  '(deg) for longer than fall_time_s is a fall: FALLEN, 0 V until re-armed.',
-                  range=(0.0, 89.0), min_exclusive=True, read_only=True)
-        p.declare('fall_time_s', defaults.fall_time_s, 'How long |tilt| must stay beyond '
-                  'fall_tilt_limit_deg to count as a fall (s).', range=(0.0, 10.0),
-                  min_exclusive=True, read_only=True)
-        p.declare('auto_arm', defaults.auto_arm, 'Arm by itself once the data is fresh and '
-                  '|tilt| < arm_tilt_limit_deg; otherwise only the ~/arm service arms.',
-                  read_only=True)
-        p.declare('arm_tilt_limit_deg', defaults.arm_tilt_limit_deg, 'Arming (auto or '
-                  '~/arm) needs |tilt| below this (deg).', range=(0.0, 89.0),
-                  min_exclusive=True, read_only=True)
-        p.declare('recoverable_tilt_deg', defaults.recoverable_tilt_deg, 'A stale-input fault '
-                  'clears by itself only while |tilt| <= this (deg): the bike can still be '
-                  'caught.', range=(0.0, 89.0), min_exclusive=True, read_only=True)
-        p.declare('stale_timeout_s', defaults.stale_timeout_s, 'Input older than this (s, on '
-                  'the node clock: sim time in lockstep) gives 0 V and a stale fault.',
-                  range=(0.0, 60.0), min_exclusive=True, read_only=True)
-        p.declare('solve_budget_fraction', 0.7, 'A solve longer than this fraction of the '
-                  'control period is a deadline overrun: the LQR command is applied instead '
-                  '(CPU time in lockstep, wall time in realtime).', range=(0.0, 1.0),
-                  min_exclusive=True, read_only=True)
-        p.declare('fault_injection', 'none', 'TEST AND DIAGNOSTIC TOOL: none; fail = every '
-                  'solve of the strategy reports failure; slow = every solve takes longer '
-                  'than the budget. Switchable at run time.', choices=FAULT_INJECTION_MODES)
-        p.declare('diagnostics_period_s', 1.0, 'Period (s, wall clock) of /diagnostics.',
-                  range=(0.0, 3600.0), min_exclusive=True, read_only=True)
+        controller_params.declare(p)
         # Weights, horizon, preset and limit must give a strategy that can be designed; the
         # supervisor's limits must fit together.
         p.add_check(self._check_settings)
@@ -280,7 +221,7 @@ class ControllerNode(Node):
         ValueError
             Naming the setting that does not fit (e.g. an arm limit beyond the fall limit).
         """
-        fields = {n: values[n] for n in _SUPERVISOR_PARAMS if n in values}
+        fields = {n: values[n] for n in controller_params.SUPERVISOR_PARAMS if n in values}
         period = 1.0 / float(values.get('rate_hz', 100.0))
         return sup.SupervisorConfig(
             required_sources=sup.sources_for_sensing(values.get('sensing', 'imu')),
@@ -333,7 +274,10 @@ class ControllerNode(Node):
 
     # --- samples ---------------------------------------------------------------------------
     def _on_imu(self, msg: Imu) -> None:
-        self._offer(IMU, msg.header, lambda: convert.imu_roll(msg))
+        # A filter still calibrating flags its estimates not valid: kept (a lockstep tick
+        # waits for it) but not acted on (not_ready:imu).
+        self._offer(IMU, msg.header, lambda: convert.imu_roll(msg),
+                    valid=convert.imu_estimate_valid(msg))
 
     def _on_wheel(self, msg: JointState) -> None:
         self._offer(WHEEL, msg.header, lambda: convert.joint_state_to_wheel(msg))
@@ -341,7 +285,7 @@ class ControllerNode(Node):
     def _on_true_state(self, msg: JointState) -> None:
         self._offer(TRUE_STATE, msg.header, lambda: convert.joint_state_to_state(msg))
 
-    def _offer(self, source: str, header, read) -> None:
+    def _offer(self, source: str, header, read, valid: bool = True) -> None:
         """Judge one sample (supervisor), keep it (assembler), complete a pending tick."""
         stamp_ns = convert.stamp_to_ns(header.stamp)
         arrival_ns = self.get_clock().now().nanoseconds
@@ -368,7 +312,7 @@ class ControllerNode(Node):
         if verdict.reset:
             # Time went back (a replay started again): the held samples are of another run.
             self.assembler.forget_samples()
-            self.get_logger().info(f'{source} sample stamped {_exact_s(stamp_ns)} s: time '
+            self.get_logger().info(f'{source} sample stamped {convert.exact_s(stamp_ns)} s: time '
                                    'went back, held samples forgotten, warm starts reset')
         if not verdict.accepted:
             if verdict.reason in (sup.REASON_STAMP_BACKWARDS, sup.REASON_STAMP_REPEATED):
@@ -376,7 +320,8 @@ class ControllerNode(Node):
                           f'accepted one')
             self._refused(source, verdict.reason, f'{source} sample {detail}', arrival_ns)
             return
-        rejection = self.assembler.offer(source, stamp_ns, lambda: values, header.frame_id)
+        rejection = self.assembler.offer(source, stamp_ns, lambda: values, header.frame_id,
+                                         valid=valid)
         if rejection is not None:   # the supervisor's checks include the assembler's
             self._refused(source, rejection.reason, rejection.message, arrival_ns)
             return
@@ -426,6 +371,14 @@ class ControllerNode(Node):
         self._last_voltage = out.voltage
         if tick.state is not None:
             self._estimate_pub.publish(convert.state_to_joint_state(tick.state, tick.t_ns))
+        # Ready: acting (armed: every input fresh and valid) and publishing each command.
+        ready = out.state is sup.SupervisorState.ARMED and self._voltage_pub is not None
+        if ready != self._ready:
+            self._ready = ready
+            self._ready_pub.publish(Bool(data=ready))
+            self.get_logger().info(f'tick at {convert.exact_s(tick.t_ns)} s: '
+                                   f'{contract.CONTROLLER_READY_TOPIC} {str(ready).lower()} '
+                                   f'({out.message})')
         key = (out.state, out.active, out.fault_text, out.fallback,
                self.supervisor.strategy.mode)
         if key != self._last_report_key:
@@ -448,7 +401,7 @@ class ControllerNode(Node):
             # A tick completed late, after a newer time was seen: judge it at that time (a
             # clock going back by more is a restart of time, which the supervisor handles).
             now_ns = self._last_seen_ns
-        out = self.supervisor.tick(self._seen(now_ns), tick.state)
+        out = self.supervisor.tick(self._seen(now_ns), tick.state, tick.not_ready)
         self._last_output = out
         if out.result is not None:
             self._stats.solve(out.result.solve_time_s, out.result.status)
@@ -486,7 +439,9 @@ class ControllerNode(Node):
         values.update(sorted(self.supervisor.counters().items()))
         values.update({
             'tick': stats.ticks,
-            'tick_time_s': '' if self._last_tick_ns is None else _exact_s(self._last_tick_ns),
+            'tick_time_s': ('' if self._last_tick_ns is None
+                            else convert.exact_s(self._last_tick_ns)),
+            'ready': 'true' if self._ready else 'false',
             'fault_injection': self.supervisor.strategy.mode,
             'strategy_requested': self.switcher.wanted,
             'sensing': self.assembler.sensing,

@@ -51,10 +51,13 @@ def check_sensing(sensing: str) -> str:
 
 @dataclass(frozen=True)
 class Sample:
-    """An accepted sample: its values and its stamp (integer ns)."""
+    """An accepted sample: its values, its stamp (integer ns), and whether it may be acted
+    on (an ``imu/data`` estimate of a filter still calibrating is accepted, so that the
+    lockstep tick it completes is computed, but not valid)."""
 
     values: tuple
     stamp_ns: int
+    valid: bool = True
 
 
 @dataclass(frozen=True)
@@ -93,7 +96,7 @@ class StateAssembler:
         return REQUIRED_SOURCES[self.sensing]
 
     def offer(self, source: str, stamp_ns: int, read: Callable[[], Iterable[float]],
-              frame_id: str | None = None) -> Rejection | None:
+              frame_id: str | None = None, valid: bool = True) -> Rejection | None:
         """Check a sample and keep it if it may be used.
 
         Parameters
@@ -108,6 +111,9 @@ class StateAssembler:
             message cannot be read. Called only after the frame check.
         frame_id : str, optional
             Its header frame (checked for 'imu' only).
+        valid : bool
+            False for a sample that is usable but not to be acted on yet (see
+            :meth:`not_ready`).
 
         Returns
         -------
@@ -135,7 +141,7 @@ class StateAssembler:
             return self._refuse(source, OLD_STAMP,
                                 f'{source} sample stamped {stamp_ns} ns, older than the last '
                                 f'accepted one ({previous.stamp_ns} ns)')
-        self.latest[source] = Sample(values, int(stamp_ns))
+        self.latest[source] = Sample(values, int(stamp_ns), bool(valid))
         return None
 
     def _refuse(self, source: str, reason: str, message: str) -> Rejection:
@@ -151,6 +157,11 @@ class StateAssembler:
             if sample is None or (since_ns is not None and sample.stamp_ns < since_ns):
                 return False
         return True
+
+    def not_ready(self) -> tuple[str, ...]:
+        """The required sources whose newest sample is flagged not valid (in order)."""
+        return tuple(s for s in self.required
+                     if s in self.latest and not self.latest[s].valid)
 
     def oldest_stamp_ns(self) -> int | None:
         """The oldest stamp among the required sources' samples; ``None`` if one is missing."""
@@ -192,12 +203,16 @@ class Tick:
         the stale timeout.
     input_age_s : float
         ``t_k`` minus the oldest stamp used (s); ``inf`` without a state.
+    not_ready : tuple of str
+        Required sources whose sample is not valid yet (:meth:`StateAssembler.not_ready`):
+        the tick is computed (lockstep goes on) but must not drive the motor.
     """
 
     t_ns: int
     state: np.ndarray | None = field(compare=False)
     stale: bool
     input_age_s: float
+    not_ready: tuple = ()
 
 
 class TickScheduler:
@@ -282,4 +297,5 @@ class TickScheduler:
         stale = bool(stale or state is None)
         if stale:
             self.stale_ticks += 1
-        return Tick(t_ns=t_ns, state=state, stale=stale, input_age_s=age_s)
+        return Tick(t_ns=t_ns, state=state, stale=stale, input_age_s=age_s,
+                    not_ready=self.assembler.not_ready())

@@ -19,6 +19,10 @@ Rules
   ``stale:<source>``. The fault clears by itself once the data is fresh again and
   ``|tilt| <= recoverable_tilt_deg`` (the bike can still be caught: DESIGN.md puts the
   physical limit at 3.45–3.6°).
+- **Inputs not ready.** A source whose newest sample is fresh but flagged *not yet valid*
+  (``imu/data`` while the filter calibrates) is passed to :meth:`Supervisor.tick` in
+  ``not_ready``: the tick gives 0 V with ``not_ready:<source>``, nothing arms (an ``ARMED``
+  supervisor goes to ``FAULT``, which clears as a stale fault does).
 - **Bad samples.** A sample the node could not decode, or with non-finite or impossible
   values (see :func:`sample_problem`), or with a stamp that repeats or goes back a little,
   is dropped and counted as ``input_rejected:<source>:<reason>``. A jump *back in time*
@@ -144,6 +148,7 @@ WHEEL_SPEED_LIMIT_RAD_S = 500.0
 # Faults reported in SupervisorOutput.faults (besides 'stale:<source>' and
 # 'strategy_failure:<reason>').
 FAULT_INVALID_STATE = 'invalid_state'
+FAULT_NOT_READY = 'not_ready'       # 'not_ready:<source>': a fresh sample, not yet valid
 FAULT_TILT_UNRECOVERABLE = 'tilt_beyond_recoverable'
 FAULT_FALLEN = 'fallen'
 FAULT_FALLBACK_LATCHED = 'fallback_latched'
@@ -505,6 +510,7 @@ class Supervisor:
         self._need_strategy_reset = True         # reset warm starts before the next solve
         self._last_voltage = 0.0
         self._last_state: np.ndarray | None = None   # the last tick's state, if valid
+        self._not_ready: tuple = ()                  # the last tick's sources not ready
         self._over_since_ns: int | None = None
         self._consecutive_failures = 0
         self._latched = False
@@ -707,6 +713,9 @@ class Supervisor:
         if stale:
             refusal = (f'refused: no fresh data from {", ".join(stale)} (needed within '
                        f'{self.config.stale_timeout_s:g} s)')
+        elif self._not_ready:
+            refusal = (f'refused: {", ".join(self._not_ready)} not valid yet (the filter is '
+                       'still calibrating)')
         elif self._last_state is None:
             refusal = 'refused: no valid state received yet'
         else:
@@ -752,7 +761,7 @@ class Supervisor:
 
     # -- the tick --
 
-    def tick(self, now_s: float, state) -> SupervisorOutput:
+    def tick(self, now_s: float, state, not_ready=()) -> SupervisorOutput:
         """Decide the command for this control period.
 
         Parameters
@@ -762,6 +771,9 @@ class Supervisor:
         state : array_like, shape (4,), or None
             The measured state ``[tilt, tilt_rate, wheel_angle, wheel_speed]``; None or a
             non-finite state is a fault, never an exception.
+        not_ready : iterable of str
+            Required sources whose newest sample is not yet valid (``not_ready:<source>``
+            faults: 0 V, no arming).
 
         Returns
         -------
@@ -775,6 +787,8 @@ class Supervisor:
         now_ns = self._observe_now(now_s)
         reset, self._pending_reset = self._pending_reset, False
         faults = [f'stale:{s}' for s in self._stale_sources(now_ns)]
+        self._not_ready = tuple(str(s) for s in not_ready)
+        faults += [f'{FAULT_NOT_READY}:{s}' for s in self._not_ready]
         x = self._valid_state(state)
         if x is None:
             faults.append(FAULT_INVALID_STATE)

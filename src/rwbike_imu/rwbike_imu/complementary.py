@@ -17,16 +17,23 @@ accelerometer reads ``(0, g sin θ, g cos θ)``.
 - **Adaptive weight** ``w``: the accelerometer is trusted fully while its magnitude is
   within 10 % of g, not at all beyond 20 %, linearly in between (off with
   ``adaptive_gain=False``: ``w = 1``).
-- **Start-up calibration** over the first ``calibration_duration_s`` of samples (by their
-  stamps). The filter runs normally meanwhile (estimates are flagged ``calibrated=False``).
-  At the end, if the robot was at rest (gyro standard deviation below
-  ``rest_gyro_threshold_rad_s`` and mean ``| |a| − g |`` below ``rest_accel_threshold_m_s2``),
+- **Start-up calibration** over ``calibration_duration_s`` of samples (by their stamps),
+  meant for a robot held still (the simulated plant holds the bike until the controller is
+  ready, as a hand would). The filter runs normally meanwhile, but its estimates are flagged
+  ``calibrated=False``: not yet valid (``imu/data`` says so, ``rwbike_msgs_py.convert``).
+  At the end of a window the robot was at rest if the gyro's standard deviation is below
+  ``rest_gyro_threshold_rad_s``, the mean ``| |a| − g |`` below
+  ``rest_accel_threshold_m_s2`` and the accelerometer's tilt drifted by less than
+  ``rest_tilt_drift_rad_s`` (the slope of a line fitted to it: a bike tipping over slowly
+  and steadily has a steady gyro too, and its mean rate must not be taken for a bias). Then
   the gyro bias becomes the mean gyro reading and the roll the mean accelerometer's roll —
-  at whatever tilt the robot rests: nothing assumes it upright. If it moved (a simulated bike
-  that is balanced from t = 0, a hand that shook it), the calibration is *refused* and the
-  prior bias ``initial_gyro_bias_rad_s`` stays; :attr:`ComplementaryFilter.calibration`
-  says which. With ``calibration_duration_s = 0`` the first sample initialises the roll
-  from the accelerometer and is returned at once.
+  at whatever tilt the robot rests: nothing assumes it upright — and the calibration is
+  ``done``. Otherwise the window is *refused* (counted in
+  :attr:`Calibration.refusals`, the reason in :attr:`Calibration.last_refusal`) and a new
+  one starts with the next sample, until the robot is still: a filter never finishes its
+  calibration on a moving robot. With ``calibration_duration_s = 0`` there is none
+  (``skipped``): the first sample initialises the roll from the accelerometer and is
+  returned at once, valid.
 - **Bias tracking at rest** (``estimate_bias``): while the bias-corrected gyro, smoothed over
   0.1 s, stays below ``rest_gyro_threshold_rad_s`` and ``| |a| − g |`` below
   ``rest_accel_threshold_m_s2`` for ``rest_duration_s``, the bias follows the gyro with time
@@ -62,6 +69,8 @@ ADAPTIVE_NO_TRUST = 0.2
 INIT_ACCEL_TOLERANCE = 0.5
 #: Smoothing of the gyro for the rest test (s).
 REST_SMOOTHING_S = 0.1
+#: A calibration window with fewer samples is refused (its statistics mean nothing).
+MIN_CALIBRATION_SAMPLES = 10
 
 #: Reasons a sample can be rejected (keys of :attr:`ComplementaryFilter.rejected`).
 REJECT_REASONS = ('non_finite', 'out_of_range', 'stamp_not_increasing', 'accel_unusable')
@@ -88,7 +97,7 @@ class FilterConfig:
     gravity_m_s2 : float
         g (m/s²), > 0.
     calibration_duration_s : float
-        Start-up calibration length (s, ≥ 0; 0 = none).
+        Length of a start-up calibration window (s, ≥ 0; 0 = none).
     initial_gyro_bias_rad_s : float
         Gyro x bias assumed before any calibration or tracking (rad/s).
     estimate_bias : bool
@@ -101,6 +110,10 @@ class FilterConfig:
         Rest test on ``| |a| − g |`` (m/s²), > 0.
     rest_duration_s : float
         How long the rest test must hold before the bias moves (s), ≥ 0.
+    rest_tilt_drift_rad_s : float
+        Calibration: the accelerometer's tilt may drift by at most this rate over a window
+        (rad/s), > 0. The default is about 7 standard deviations of that slope's noise
+        with the default accelerometer noise (0.03 m/s², 200 Hz, 1 s).
     max_gap_s : float
         A longer gap between stamps re-initialises the filter (s), > 0.
     max_accel_m_s2, max_gyro_rad_s : float
@@ -121,6 +134,7 @@ class FilterConfig:
     rest_gyro_threshold_rad_s: float = 0.03
     rest_accel_threshold_m_s2: float = 0.5
     rest_duration_s: float = 0.5
+    rest_tilt_drift_rad_s: float = 0.005
     max_gap_s: float = 0.1
     max_accel_m_s2: float = 16 * 9.81
     max_gyro_rad_s: float = math.radians(2000.0)
@@ -128,7 +142,8 @@ class FilterConfig:
 
     def __post_init__(self):
         positive = ('time_constant_s', 'gravity_m_s2', 'bias_time_constant_s',
-                    'rest_gyro_threshold_rad_s', 'rest_accel_threshold_m_s2', 'max_gap_s',
+                    'rest_gyro_threshold_rad_s', 'rest_accel_threshold_m_s2',
+                    'rest_tilt_drift_rad_s', 'max_gap_s',
                     'max_accel_m_s2', 'max_gyro_rad_s', 'stamp_reset_s')
         for name in positive:
             v = getattr(self, name)
@@ -159,18 +174,27 @@ class Estimate:
     stamp_ns: int
     roll: float          #: tilt θ (rad), in (−π, π]
     roll_rate: float     #: bias-corrected gyro x (rad/s)
-    calibrated: bool     #: False while the start-up calibration is running
+    calibrated: bool     #: False while the start-up calibration runs: not yet valid
     accel_weight: float  #: the adaptive weight w used for this update (0..1)
 
 
 @dataclass
 class Calibration:
-    """Outcome of the start-up calibration."""
+    """Progress of the start-up calibration.
 
-    state: str = 'pending'   #: 'pending', 'running', 'done', 'refused', 'skipped'
-    samples: int = 0
+    ``state`` is 'pending' (no sample yet), 'running' (a window is being collected; after a
+    refusal the next one), 'done' or 'skipped' (``calibration_duration_s = 0``). The
+    statistics are those of the last window that ended.
+    """
+
+    state: str = 'pending'
+    samples: int = 0                 #: samples in the current (or the accepted) window
+    windows: int = 0                 #: windows started
+    refusals: int = 0                #: windows refused because the robot moved
+    last_refusal: str = ''           #: why the last window was refused
     gyro_std_rad_s: float = math.nan
     accel_error_m_s2: float = math.nan
+    tilt_drift_rad_s: float = math.nan
 
 
 def accel_roll(accel) -> float:
@@ -272,8 +296,8 @@ class ComplementaryFilter:
 
     @property
     def calibrated(self) -> bool:
-        """True once the start-up calibration is over (done, refused or skipped)."""
-        return self.calibration.state in ('done', 'refused', 'skipped')
+        """True once the start-up calibration is over (done or skipped): estimates valid."""
+        return self.calibration.state in ('done', 'skipped')
 
     # --- the update ------------------------------------------------------------------------
 
@@ -352,10 +376,8 @@ class ComplementaryFilter:
             if cfg.calibration_duration_s == 0:
                 self.calibration.state = 'skipped'
             else:
-                self.calibration = Calibration(state='running')
-                self._cal_start_ns = t
-                self._cal_sums = {'n': 0.0, 'w': np.zeros(3), 'w2': np.zeros(3),
-                                  'a': np.zeros(3), 'err': 0.0}
+                self.calibration.state = 'running'
+                self._cal_start_ns = None
                 self._calibrate(t, a, w, norm)
         weight = adaptive_weight(norm, cfg.gravity_m_s2) if cfg.adaptive_gain else 1.0
         return Estimate(t, self._roll, float(w[0] - self._bias[0]), self.calibrated, weight)
@@ -364,28 +386,55 @@ class ComplementaryFilter:
         if self.calibration.state != 'running':
             return
         cfg = self._config
+        if cfg.calibration_duration_s == 0:   # switched off while it ran
+            self.calibration.state = 'skipped'
+            return
+        if self._cal_start_ns is None:         # a new window starts with this sample
+            self._cal_start_ns = t
+            self._cal_sums = {'n': 0.0, 'w': np.zeros(3), 'w2': np.zeros(3), 'a': np.zeros(3),
+                              'err': 0.0, 't': 0.0, 't2': 0.0, 'r': 0.0, 'tr': 0.0}
+            self.calibration.windows += 1
         s = self._cal_sums
+        tau = (t - self._cal_start_ns) * 1e-9
+        roll = accel_roll(a)
         s['n'] += 1
         s['w'] += w
         s['w2'] += w * w
         s['a'] += a
         s['err'] += abs(norm - cfg.gravity_m_s2)
+        s['t'] += tau
+        s['t2'] += tau * tau
+        s['r'] += roll
+        s['tr'] += tau * roll
         n = s['n']
         self.calibration.samples = int(n)
-        if (t - self._cal_start_ns) * 1e-9 < cfg.calibration_duration_s:
+        if tau < cfg.calibration_duration_s:
             return
         mean_w = s['w'] / n
         std_w = float(np.sqrt(max(0.0, float(np.max(s['w2'] / n - mean_w ** 2)))))
         err = s['err'] / n
-        self.calibration.gyro_std_rad_s = std_w
-        self.calibration.accel_error_m_s2 = err
-        if std_w <= cfg.rest_gyro_threshold_rad_s and err <= cfg.rest_accel_threshold_m_s2 \
-                and np.all(np.abs(mean_w) <= cfg.max_gyro_rad_s):
+        spread = n * s['t2'] - s['t'] ** 2
+        drift = abs((n * s['tr'] - s['t'] * s['r']) / spread) if spread > 0 else math.inf
+        cal = self.calibration
+        cal.gyro_std_rad_s, cal.accel_error_m_s2, cal.tilt_drift_rad_s = std_w, err, drift
+        why = []
+        if n < MIN_CALIBRATION_SAMPLES:
+            why.append(f'{int(n)} samples (needs {MIN_CALIBRATION_SAMPLES})')
+        if std_w > cfg.rest_gyro_threshold_rad_s:
+            why.append(f'gyro std {std_w:.4f} rad/s > {cfg.rest_gyro_threshold_rad_s:g}')
+        if err > cfg.rest_accel_threshold_m_s2:
+            why.append(f'| |a| - g | {err:.3f} m/s^2 > {cfg.rest_accel_threshold_m_s2:g}')
+        if drift > cfg.rest_tilt_drift_rad_s:
+            why.append(f'tilt drift {drift:.4f} rad/s > {cfg.rest_tilt_drift_rad_s:g}')
+        if not why and np.all(np.abs(mean_w) <= cfg.max_gyro_rad_s):
             self._bias = mean_w.copy()
             self._roll = wrap_angle(accel_roll(s['a'] / n))
-            self.calibration.state = 'done'
+            cal.state = 'done'
         else:
-            self.calibration.state = 'refused'
+            cal.refusals += 1
+            cal.last_refusal = ('the robot moved during the calibration window: '
+                                + ', '.join(why or ['mean gyro out of range']))
+            self._cal_start_ns = None   # the next sample starts a new window
 
     def _track_bias(self, dt: float, a: np.ndarray, w: np.ndarray, norm: float) -> None:
         cfg = self._config

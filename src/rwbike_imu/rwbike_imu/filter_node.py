@@ -14,12 +14,20 @@ one output per accepted input. The algorithm is :mod:`rwbike_imu.complementary`.
 - Nothing non-finite is ever published: an estimate that is not finite (the core rules it
   out for accepted samples; this is the last guard) is dropped and counted
   (``dropped_non_finite_output``).
-- During the start-up calibration (``calibration_duration_s``, default 1 s) the filter
-  already publishes its running estimate, marked not yet valid by
-  ``orientation_covariance[0] =`` :data:`CALIBRATING_ROLL_VARIANCE_RAD2`; afterwards it is
-  ``roll_variance_rad2``. ``calibration_duration_s:=0`` skips the calibration: the first
-  sample is passed straight through (roll from its accelerometer). See the core's docstring
-  for what the calibration can and cannot learn when the robot starts tilted.
+- The start-up calibration (``calibration_duration_s``, default 1 s, on a robot held
+  still: the simulated plant holds the bike until the controller is ready) learns the gyro
+  bias; on a moving robot a window is refused and the next one starts (each refusal
+  logged with its reason), so the calibration never finishes on a moving robot. Meanwhile
+  the filter publishes its running estimate flagged *not yet valid*
+  (``orientation_covariance[0] =`` ``rwbike_msgs_py.convert.CALIBRATING_ROLL_VARIANCE_RAD2``,
+  ``convert.imu_estimate_valid``), which the controller does not act on; afterwards the
+  variance is ``roll_variance_rad2``. Each change of the calibration (a window refused,
+  done) is logged and reported at once on ``/diagnostics`` (``report: change``, stamped
+  with the sample's stamp), so a recorded bag has it even when the run is short.
+  ``calibration_duration_s:=0`` skips the calibration: the first sample is passed straight
+  through (roll from its accelerometer). A filter restarted while the robot balances
+  calibrates again: its estimates are not valid meanwhile, so the controller stops driving
+  the motor (``not_ready:imu``) until it is done — see ``docs/nodes.md``.
 - Every setting of :class:`rwbike_imu.complementary.FilterConfig` is a parameter of the same
   name, changeable at run time (validated in the on-set callback, applied from the next
   sample, the filter state kept).
@@ -46,9 +54,6 @@ from rwbike_imu.complementary import (
 )
 from rwbike_msgs_py import contract, convert, params, shutdown
 
-#: Orientation variance published while the start-up calibration runs: "not yet valid".
-CALIBRATING_ROLL_VARIANCE_RAD2 = 1.0
-
 _DESCRIPTIONS = {
     'time_constant_s': ('Crossover time constant between gyro and accelerometer (s); the '
                         'accelerometer weight per update is dt / (tau + dt)', (0.0, 100.0),
@@ -56,8 +61,9 @@ _DESCRIPTIONS = {
     'adaptive_gain': ('Lower the accelerometer weight when |a| departs from g (1 within '
                       '10 %, 0 beyond 20 %)', None, False),
     'gravity_m_s2': ('g (m/s^2)', (0.0, 100.0), True),
-    'calibration_duration_s': ('Start-up calibration at rest (s); 0 = none, the first sample '
-                               'passes straight through', (0.0, 60.0), False),
+    'calibration_duration_s': ('Start-up calibration window at rest (s), repeated until the '
+                               'robot is still; 0 = none, the first sample passes straight '
+                               'through', (0.0, 60.0), False),
     'initial_gyro_bias_rad_s': ('Gyro x bias assumed until calibrated or tracked (rad/s); '
                                 'setting it at run time resets the estimate', (-1.0, 1.0),
                                 False),
@@ -69,6 +75,9 @@ _DESCRIPTIONS = {
                                   True),
     'rest_duration_s': ('Rest test must hold this long before the bias moves (s)',
                         (0.0, 60.0), False),
+    'rest_tilt_drift_rad_s': ('Calibration: the accelerometer tilt may drift by at most this '
+                              'rate over a window (rad/s), else the robot moved and the '
+                              'window is refused', (0.0, 10.0), True),
     'max_gap_s': ('A longer gap between stamps re-initialises the roll (s)', (0.0, 10.0),
                   True),
     'max_accel_m_s2': ('Readings beyond this (per axis) are absurd and refused (m/s^2)',
@@ -80,6 +89,13 @@ _DESCRIPTIONS = {
                       'a smaller step back is refused', (0.0, 3600.0), True),
 }
 _CONFIG_FIELDS = [f.name for f in dataclasses.fields(FilterConfig)]
+
+
+def _check_roll_variance(value) -> str | None:
+    if value < convert.CALIBRATING_ROLL_VARIANCE_RAD2:
+        return None
+    return (f'must be below {convert.CALIBRATING_ROLL_VARIANCE_RAD2:g} rad^2 (that value and '
+            f'above mean "not yet valid"), got {value!r}')
 
 
 def filter_config(values: dict) -> FilterConfig:
@@ -104,7 +120,9 @@ class FilterNode(Node):
                       'Frame the raw samples must be in; other frames are refused (empty: '
                       'accept any)')
         rules.declare('roll_variance_rad2', 1e-4, 'orientation_covariance[0] of imu/data once '
-                      'calibrated (rad^2)', range=(0.0, 10.0))
+                      f'calibrated (rad^2); below {convert.CALIBRATING_ROLL_VARIANCE_RAD2:g}, '
+                      'which means "not yet valid"', range=(0.0, None),
+                      check=_check_roll_variance)
         rules.declare('diagnostics_period_s', 1.0, 'Period of /diagnostics (wall clock, s)',
                       range=(0.05, 60.0), read_only=True)
         values = rules.values()
@@ -153,6 +171,7 @@ class FilterNode(Node):
             return
         a, w = msg.linear_acceleration, msg.angular_velocity
         resets = self.filter.resets
+        calibration = (self.filter.calibration.state, self.filter.calibration.refusals)
         try:
             est = self.filter.update(convert.stamp_to_ns(msg.header.stamp),
                                      (a.x, a.y, a.z), (w.x, w.y, w.z))
@@ -170,26 +189,48 @@ class FilterNode(Node):
             self.get_logger().error(f'estimate not finite, not published: {est}',
                                     throttle_duration_sec=1.0)
             return
-        variance = self.roll_variance if est.calibrated else CALIBRATING_ROLL_VARIANCE_RAD2
         self._pub.publish(convert.roll_imu(est.roll, est.roll_rate, est.stamp_ns, frame,
-                                           roll_variance=variance))
+                                           roll_variance=self.roll_variance,
+                                           valid=est.calibrated))
+        if (self.filter.calibration.state, self.filter.calibration.refusals) != calibration:
+            self._calibration_changed(est.stamp_ns, calibration[1])
 
-    def _publish_diagnostics(self) -> None:
+    def _calibration_changed(self, stamp_ns: int, refusals_before: int) -> None:
+        """Log a refused window or the end of the calibration; report it on /diagnostics."""
+        cal = self.filter.calibration
+        when = f'at {convert.exact_s(stamp_ns)} s'
+        if cal.state == 'done':
+            self.get_logger().info(
+                f'calibrated {when} after {cal.windows} window(s): gyro bias '
+                f'{self.filter.gyro_bias[0]:.5f} rad/s, tilt {self.filter.roll:.4f} rad '
+                f'(gyro std {cal.gyro_std_rad_s:.4f} rad/s); estimates valid from now on')
+        elif cal.refusals > refusals_before:
+            self.get_logger().warning(
+                f'calibration window {cal.windows} refused {when}: {cal.last_refusal}; '
+                'trying again (estimates stay not valid until the robot is still)')
+        self._publish_diagnostics(report='change', stamp_ns=stamp_ns)
+
+    def _publish_diagnostics(self, report: str = 'periodic', stamp_ns: int | None = None
+                             ) -> None:
         f = self.filter
+        cal = f.calibration
         total = self.rejected_total
         level, message = 'OK', 'filtering'
         if not f.initialised:
             message = 'waiting for a usable sample'
         elif not f.calibrated:
-            message = 'calibrating'
-        elif f.calibration.state == 'refused':
-            message = 'filtering (start-up calibration refused: the robot moved)'
-        if total > self._rejected_at_last_diag:
-            level = 'WARN'
-            message += f'; {total - self._rejected_at_last_diag} sample(s) refused'
-        self._rejected_at_last_diag = total
-        values = {'accepted': f.accepted, 'rejected': total, 'rejected_wrong_frame':
-                  self.wrong_frame}
+            message = 'calibrating: estimates not valid yet'
+            if cal.refusals:
+                level = 'WARN'
+                message += (f' ({cal.refusals} window(s) refused, the robot moved; last: '
+                            f'{cal.last_refusal})')
+        if report == 'periodic':
+            if total > self._rejected_at_last_diag:
+                level = 'WARN'
+                message += f'; {total - self._rejected_at_last_diag} sample(s) refused'
+            self._rejected_at_last_diag = total
+        values = {'report': report, 'accepted': f.accepted, 'rejected': total,
+                  'rejected_wrong_frame': self.wrong_frame}
         values.update({f'rejected_{reason}': f.rejected[reason] for reason in REJECT_REASONS})
         bias = f.gyro_bias
         values.update({
@@ -197,8 +238,11 @@ class FilterNode(Node):
             'dropped_non_finite_output': self.non_finite_output,
             'gyro_bias_x_rad_s': float(bias[0]), 'gyro_bias_y_rad_s': float(bias[1]),
             'gyro_bias_z_rad_s': float(bias[2]),
-            'calibration': f.calibration.state, 'calibration_samples': f.calibration.samples,
-            'calibration_gyro_std_rad_s': f.calibration.gyro_std_rad_s,
+            'calibration': cal.state, 'calibration_samples': cal.samples,
+            'calibration_windows': cal.windows, 'calibration_refusals': cal.refusals,
+            'calibration_last_refusal': cal.last_refusal,
+            'calibration_gyro_std_rad_s': cal.gyro_std_rad_s,
+            'calibration_tilt_drift_rad_s': cal.tilt_drift_rad_s,
             'at_rest': f.at_rest,
             'roll_rad': f.roll if f.roll is not None else float('nan'),
             'last_rejection': f.last_rejection,
@@ -206,7 +250,8 @@ class FilterNode(Node):
         status = convert.diagnostic_status(f'{self.get_name()}: complementary filter',
                                            'rwbike_imu', level, message, values)
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        array.header.stamp = (self.get_clock().now().to_msg() if stamp_ns is None
+                              else convert.ns_to_stamp(stamp_ns))
         self._diag_pub.publish(array)
 
 

@@ -7,7 +7,7 @@ Every node takes its names and QoS from here and nowhere else. All topic names a
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# Topics (see docs/interfaces.md and DESIGN.md's table).
+# Topics (see docs/nodes.md and DESIGN.md's table).
 IMU_RAW_TOPIC = 'imu/data_raw'          # sensor_msgs/Imu, plant/driver -> filter
 IMU_TOPIC = 'imu/data'                  # sensor_msgs/Imu, filter -> controller
 WHEEL_TOPIC = 'wheel/joint_states'      # sensor_msgs/JointState, plant/driver -> controller
@@ -17,6 +17,11 @@ ESTIMATE_TOPIC = 'state/estimate'       # sensor_msgs/JointState, controller
 DISTURBANCE_TOPIC = 'disturbance/push'  # geometry_msgs/WrenchStamped, -> simulated plant
 DIAGNOSTICS_TOPIC = '/diagnostics'      # diagnostic_msgs/DiagnosticArray, every node
 CLOCK_TOPIC = '/clock'                  # rosgraph_msgs/Clock, simulated plant in lockstep
+#: std_msgs/Bool, controller -> plant/driver: True while the controller is acting (armed,
+#: every required input fresh and valid, a command published every tick), False otherwise;
+#: published on every change and False at start (latched: :data:`READY_QOS`). The plant
+#: (and a hardware driver) holds the bike until it has seen True and a command after it.
+CONTROLLER_READY_TOPIC = 'controller/ready'
 
 # Frames and joints (REP-103: x forward, y left, z up; the tilt is the roll about x).
 BASE_FRAME = 'base_link'
@@ -32,6 +37,10 @@ STATE_JOINTS = (TILT_JOINT, WHEEL_JOINT)
 # '' (or 'none') when there is none.
 DIAG_KEY_STRATEGY = 'strategy'
 DIAG_KEY_FAULT = 'fault'
+#: Key of the plant's DiagnosticStatus value that says when it let go of the held bike
+#: (exact decimal seconds on the plant's clock, ``convert.exact_s``; '' while it holds): the
+#: bag analysis takes it as t_0. A status is published at that instant, stamped with it.
+DIAG_KEY_RELEASED_AT = 'released_at_s'
 
 # Node names used by the executables (the defaults; a user may rename them).
 PLANT_NODE = 'plant'
@@ -66,4 +75,13 @@ DIAGNOSTICS_QOS = QoSProfile(
     depth=10,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
+)
+#: controller/ready: reliable and transient local with depth 1, so a plant (or driver)
+#: started after the controller gets its current readiness at once, and a newer value
+#: replaces an older one.
+READY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )

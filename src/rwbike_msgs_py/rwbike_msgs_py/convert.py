@@ -43,6 +43,30 @@ def s_to_ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
 
+def exact_s(t_ns: int) -> str:
+    """A time in ns (≥ 0) as exact decimal seconds, ``'12.000000000'``.
+
+    A float holds an epoch time to about 0.2 µs only; diagnostics values that are compared
+    with stamps (the plant's release time) are written this way.
+    """
+    t_ns = int(t_ns)
+    return f'{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}'
+
+
+def exact_s_to_ns(text: str) -> int:
+    """The inverse of :func:`exact_s`: decimal seconds (up to 9 decimals) to integer ns.
+
+    Raises
+    ------
+    ValueError
+        If ``text`` is not a non-negative decimal number with at most 9 decimals.
+    """
+    sec, _, frac = str(text).strip().partition('.')
+    if not sec.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
+        raise ValueError(f'not a time in decimal seconds (at most 9 decimals): {text!r}')
+    return int(sec) * 1_000_000_000 + int(frac.ljust(9, '0') or 0)
+
+
 class NonFiniteError(ValueError):
     """A message could not be converted because a value in it is NaN or infinite."""
 
@@ -150,13 +174,31 @@ def imu_vectors(msg: Imu) -> tuple[np.ndarray, np.ndarray]:
     return accel, gyro
 
 
+#: ``orientation_covariance[0]`` of an ``imu/data`` estimate that is *not yet valid* (the
+#: filter is still calibrating): the estimate is published, so that a reader sees the
+#: filter run, but must not be used to act on. A valid estimate has a variance in
+#: ``[0, CALIBRATING_ROLL_VARIANCE_RAD2)``; -1 (REP-145) means no orientation at all.
+CALIBRATING_ROLL_VARIANCE_RAD2 = 1.0
+
+
 def roll_imu(roll: float, roll_rate: float, stamp_ns: int, frame_id: str = IMU_FRAME,
-             roll_variance: float = 0.0) -> Imu:
+             roll_variance: float = 0.0, valid: bool = True) -> Imu:
     """Filtered tilt (roll θ, rad) and its rate (rad/s) to ``imu/data``.
 
     The orientation is the rotation by ``roll`` about x; the angular velocity is
     ``(roll_rate, 0, 0)``; the linear acceleration is marked unknown (covariance[0] = -1).
+    ``orientation_covariance[0]`` is ``roll_variance`` (rad², below
+    :data:`CALIBRATING_ROLL_VARIANCE_RAD2`), or that constant when ``valid`` is False.
+
+    Raises
+    ------
+    ValueError
+        If a valid estimate's ``roll_variance`` is not in ``[0, CALIBRATING_ROLL_VARIANCE_RAD2)``
+        (it would read as "not yet valid", or as no orientation).
     """
+    if valid and not 0.0 <= roll_variance < CALIBRATING_ROLL_VARIANCE_RAD2:
+        raise ValueError(f'roll_variance must be in [0, {CALIBRATING_ROLL_VARIANCE_RAD2:g}) '
+                         f'rad^2 for a valid estimate, got {roll_variance!r}')
     msg = Imu()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
@@ -165,10 +207,21 @@ def roll_imu(roll: float, roll_rate: float, stamp_ns: int, frame_id: str = IMU_F
     msg.orientation.x = math.sin(half)
     msg.orientation.y = 0.0
     msg.orientation.z = 0.0
-    msg.orientation_covariance[0] = roll_variance
+    msg.orientation_covariance[0] = (float(roll_variance) if valid
+                                     else CALIBRATING_ROLL_VARIANCE_RAD2)
     msg.angular_velocity.x = float(roll_rate)
     msg.linear_acceleration_covariance[0] = -1.0
     return msg
+
+
+def imu_estimate_valid(msg: Imu) -> bool:
+    """Whether an ``imu/data`` estimate may be acted on: not flagged "not yet valid".
+
+    False while the filter calibrates (``orientation_covariance[0] >=``
+    :data:`CALIBRATING_ROLL_VARIANCE_RAD2`, see :func:`roll_imu`); a message without an
+    orientation (covariance -1) is refused by :func:`imu_roll` instead.
+    """
+    return float(msg.orientation_covariance[0]) < CALIBRATING_ROLL_VARIANCE_RAD2
 
 
 def imu_roll(msg: Imu) -> tuple[float, float]:

@@ -18,6 +18,14 @@ instants, push start/end) and samples the sensors on their grids. Two drivers si
   (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V from the instant no command
   has come for ``command_timeout_s``.
 
+Both drivers start with the bike *held* when asked (``PlantCore.held``, a hand on the
+bike): time goes on and every stream keeps its rate, but the state does not change and the
+sensors read a bike at rest at its initial angles (IMU: gravity at the tilt, gyro = bias +
+noise; encoder constant, speed 0; ``state/true`` the held angles with rates 0). A push or a
+command while held has no effect. ``release(t_ns)`` lets go (the bike then moves from its
+initial state, initial rates included); ``duration_s`` counts from the release.
+(:mod:`rwbike_plant.hold` decides when.)
+
 Times are integer nanoseconds (compared for equality); the sample grid of each stream is
 ``start + n · period`` with ``period = round(1e9 / rate_hz)`` ns.
 """
@@ -138,6 +146,8 @@ class PlantCore:
         self.push_duration_s = model.check_positive(push_duration_s, 'push_duration_s')
         self.commanded_v = 0.0
         self.forced_zero = False  # the watchdog's 0 V
+        #: True while the bike is held still (see the module docstring).
+        self.held = False
         self._pushes: list[Push] = []
         self.counters = PlantCounters()
 
@@ -155,8 +165,8 @@ class PlantCore:
 
     @property
     def applied_v(self) -> float:
-        """Voltage applied to the motor now (V): the command clipped, or 0 on watchdog."""
-        if self.forced_zero:
+        """Voltage applied to the motor now (V): the command clipped; 0 on watchdog or held."""
+        if self.forced_zero or self.held:
             return 0.0
         return clamp_voltage(self.commanded_v, self.voltage_limit_v)
 
@@ -247,6 +257,12 @@ class PlantCore:
 
     def _read(self, name: str):
         x = self._x
+        if self.held:  # at rest at the held angles
+            if name == 'imu':
+                return self.imu.sample(x[0], 0.0, 0.0)
+            if name == 'encoder':
+                return self.encoder.sample(self._t_ns, x[2], 0.0)
+            return np.array([x[0], 0.0, x[2], 0.0])
         if name == 'imu':
             tilt_acc = model.dynamics(self.params, x, self.applied_v, self.disturbance_nm())[1]
             return self.imu.sample(x[0], x[1], tilt_acc)
@@ -290,6 +306,10 @@ class PlantCore:
         self._pushes = [p for p in self._pushes if p.end_ns > t_ns]
 
     def _integrate_to(self, t_end_ns: int) -> None:
+        if self.held:  # time goes on, the bike does not move; pushes over meanwhile are lost
+            self._t_ns = max(self._t_ns, int(t_end_ns))
+            self._pushes = [p for p in self._pushes if p.end_ns > self._t_ns]
+            return
         # Split at push start/end so the torque is constant over each RK4 interval.
         while self._t_ns < t_end_ns:
             t = self._t_ns
@@ -311,10 +331,15 @@ class LockstepPlant:
     control_period_s : float
         δ (s).
     duration_s : float
-        Simulated time after which :attr:`finished` becomes true (0: never).
+        Simulated time from the release after which :attr:`finished` becomes true
+        (0: never).
+    hold : bool
+        Start with the bike held (:meth:`release` lets go); otherwise it is let go at
+        ``t_0``.
     """
 
-    def __init__(self, core: PlantCore, control_period_s: float, duration_s: float = 0.0):
+    def __init__(self, core: PlantCore, control_period_s: float, duration_s: float = 0.0,
+                 hold: bool = False):
         self.core = core
         self.period_ns = period_ns(1.0 / model.check_positive(control_period_s,
                                                               'control_period_s'))
@@ -327,8 +352,21 @@ class LockstepPlant:
                     f'not divide the control period ({self.period_ns} ns) nor is a multiple '
                     f'of it; in lockstep choose a rate of n / control_period_s')
         self.t0_ns = core.t_ns
-        self.end_ns = None if duration_s == 0 else self.t0_ns + int(round(duration_s * 1e9))
+        self.duration_ns = int(round(duration_s * 1e9))
+        self.end_ns: int | None = None
+        #: When the bike was let go (ns); None while held.
+        self.released_ns: int | None = None
         self.k = 0
+        core.held = bool(hold)
+        if not hold:
+            self.release()
+
+    def release(self) -> None:
+        """Let go of the held bike at the current period boundary ``t_k``."""
+        if self.released_ns is None:
+            self.core.held = False
+            self.released_ns = self.t_k_ns
+            self.end_ns = None if self.duration_ns == 0 else self.released_ns + self.duration_ns
 
     @property
     def t_k_ns(self) -> int:
@@ -337,7 +375,7 @@ class LockstepPlant:
 
     @property
     def finished(self) -> bool:
-        """True once the simulated time has reached ``duration_s``."""
+        """True once the simulated time has reached ``duration_s`` after the release."""
         return self.end_ns is not None and self.core.t_ns >= self.end_ns
 
     def start(self) -> Samples:
@@ -375,19 +413,40 @@ class RealtimePlant:
         stopped, the machine stalled) the state is held over the rest and the time skipped
         is counted.
     duration_s : float
-        Time after which :attr:`finished` becomes true (0: never).
+        Time from the release after which :attr:`finished` becomes true (0: never).
+    hold : bool
+        Start with the bike held (:meth:`release` lets go); otherwise it is let go at once.
     """
 
     def __init__(self, core: PlantCore, command_timeout_s: float = 0.1,
-                 max_catch_up_s: float = 0.5, duration_s: float = 0.0):
+                 max_catch_up_s: float = 0.5, duration_s: float = 0.0, hold: bool = False):
         self.core = core
         #: The command watchdog (the core clips the voltage itself, so no limit here).
         self.watchdog = CommandWatchdog(command_timeout_s)
         self.max_catch_up_ns = int(round(model.check_positive(max_catch_up_s,
                                                               'max_catch_up_s') * 1e9))
         self.t0_ns = core.t_ns
-        self.end_ns = None if duration_s == 0 else self.t0_ns + int(round(duration_s * 1e9))
+        self.duration_ns = int(round(duration_s * 1e9))
+        self.end_ns: int | None = None
+        #: When the bike was let go (ns); None while held.
+        self.released_ns: int | None = None
         core.forced_zero = True  # no command yet
+        core.held = bool(hold)
+        if not hold:
+            self.release(core.t_ns)
+
+    def release(self, now_ns: int) -> list[Samples]:
+        """Integrate (held) to ``now_ns``, then let go: the bike moves from there on.
+
+        Returns the samples that fell due before.
+        """
+        if self.released_ns is not None:
+            return []
+        out = self.tick(now_ns)
+        self.core.held = False
+        self.released_ns = self.core.t_ns
+        self.end_ns = None if self.duration_ns == 0 else self.released_ns + self.duration_ns
+        return out
 
     @property
     def command_timeout_s(self) -> float:
@@ -422,7 +481,7 @@ class RealtimePlant:
 
     @property
     def finished(self) -> bool:
-        """True once ``duration_s`` has passed."""
+        """True once ``duration_s`` has passed since the release."""
         return self.end_ns is not None and self.core.t_ns >= self.end_ns
 
     def start(self) -> Samples:

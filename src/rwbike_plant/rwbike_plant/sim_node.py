@@ -7,23 +7,39 @@ it applies ``motor/voltage_cmd`` (clipped to ``supply_voltage_v``, zero-order ho
 pushes from ``disturbance/push`` (``convert.push_msg``: ``torque.x`` in N m, starting at the
 header stamp or on receipt, lasting ``push_duration_s``).
 
+The held bike. By default (``hold_until_controller:=true``) the plant starts with the bike
+held still at its initial state, as a hand on the real robot (:mod:`rwbike_plant.hold`):
+it publishes the samples of a bike at rest at the normal rates with time going on — so a
+recorder has the run from its first sample and the IMU filter calibrates its gyro bias —
+and lets go only once the controller is ready to act: it has seen ``controller/ready``
+True (``contract.READY_QOS``, latched, so a controller started long before works the same)
+and a motor command after it, and it has held for at least ``min_hold_s`` (default 1.5 s:
+the filter's 1 s calibration and a margin). The release is logged and reported on
+``/diagnostics`` at that instant, stamped with it (``released_at_s``, exact seconds: the
+bag analysis takes it as t_0). A plant that never sees a ready controller holds the bike
+for ever and says so once a second (``phase: holding``, WARN after ``min_hold_s``).
+``hold_until_controller:=false`` lets go at once (the bike falls unless a controller is
+already acting).
+
 ``mode:=realtime`` (default): the model follows the wall clock; a steady timer at the IMU
 rate integrates the elapsed time, a command is applied from its receipt, and the command
 watchdog (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V from the instant no
 command has come for ``command_timeout_s`` (default 0.1 s) until the next one; the
 diagnostics say so (``watchdog_active``, the plant-clock times ``last_command_time_s`` and
-``watchdog_tripped_at_s``). With
-``hold_until_controller:=true`` the bike is held still at its initial state until the
-controller is on the graph (as in lockstep, ``wait_for``), then let go: without it, a bike
-started tilted falls before the controller has even been discovered.
+``watchdog_tripped_at_s``). The release is at the arrival of the command that completes
+the rule above.
 
 ``mode:=lockstep``: the plant owns time and publishes ``/clock`` (docs/architecture.md): it
 waits for the controller on the graph (``wait_for``), publishes the samples stamped ``t_k``
 then ``/clock = t_k``, waits for one voltage command (re-publishing ``/clock`` every 50 ms of
 wall time), integrates the period publishing the samples inside it (each followed by its
-``/clock``), and repeats; ``duration_s > 0`` ends the run cleanly after that much simulated
-time. Every stream has a sample at each period boundary. A push in lockstep starts at the
-period integrated next (or at its stamp, if later).
+``/clock``), and repeats. The first periods are held (commands answered, time going on, the
+bike still); the release is at the boundary ``start_time_s + min_hold_s`` when the
+controller was ready by then (else at the first boundary after it is), so runs stay
+deterministic. ``duration_s > 0`` ends the run cleanly after that much simulated time from
+the release. Every stream has a sample at each period boundary. A push in lockstep starts
+at the period integrated next (or at its stamp, if later); a push while the bike is held
+has no effect.
 
 The ``~/reset`` service (``std_srvs/Trigger``) puts the bike back into its initial state
 (``initial_*`` parameters) at the current time, as a hand setting it upright: time goes on,
@@ -41,15 +57,14 @@ process exits with status 0.
 Parameters are declared with descriptors (``ros2 param describe plant <name>``). Read-only
 at run time: ``mode``, ``preset``, the initial state, the rates, the physics step, the
 lockstep timing, ``duration_s``, ``noise_seed``, ``encoder_counts_per_rev``, ``wait_for``,
-``hold_until_controller`` and ``diagnostics_period_s``. Changeable at run time (validated
-first, applied from the next integration step): the model parameters,
+``hold_until_controller``, ``min_hold_s`` and ``diagnostics_period_s``. Changeable at run
+time (validated first, applied from the next integration step): the model parameters,
 ``supply_voltage_v``, ``push_duration_s``, ``command_timeout_s`` and the IMU's height, bias
 and noise.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 
@@ -65,24 +80,20 @@ from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from rwbike_msgs_py import contract, convert, params, shutdown
-from rwbike_plant import model, sensors
+from rwbike_plant import sensors, sim_params
+from rwbike_plant.hold import HoldRelease
 from rwbike_plant.plant_core import (
     LockstepPlant,
     PlantCore,
     RealtimePlant,
     Samples,
 )
+from rwbike_plant.sim_params import MODEL_FIELDS, bike_parameters
 
-MODES = ('realtime', 'lockstep')
-#: Which sensor topics need a matched subscriber before a lockstep run starts (besides a
-#: publisher on motor/voltage_cmd): ``ideal`` state/true; ``imu`` imu/data_raw and
-#: wheel/joint_states, and imu/data with a publisher and a subscriber on the graph (the
-#: filter and the controller); ``auto`` either of the two.
-WAIT_FOR = ('auto', 'ideal', 'imu')
 #: Wall time between re-published /clock messages while a lockstep period waits (s).
 CLOCK_REPUBLISH_S = 0.05
 #: Once the controller is matched, wait this long (wall) before t_0, so the first samples
@@ -94,37 +105,8 @@ SETTLE_S = 1.0
 FINAL_LINGER_S = 0.5
 #: In realtime, a longer stall of the process is skipped over rather than integrated.
 MAX_CATCH_UP_S = 0.5
-
-_MODEL_FIELDS = [f.name for f in dataclasses.fields(model.BikeParameters)]
-_MODEL_DOC = {
-    'bike_mass_kg': 'm1, mass of the bicycle (kg)',
-    'wheel_mass_kg': 'm2, mass of the reaction wheel (kg)',
-    'bike_com_height_m': 'L1, height of the bicycle centre of mass (m)',
-    'wheel_com_height_m': 'L2, height of the reaction wheel centre of mass (m)',
-    'bike_inertia_kgm2': 'I1, bicycle inertia about its centre of mass (kg m^2)',
-    'wheel_inertia_kgm2': 'I2, reaction wheel inertia about its axle (kg m^2)',
-    'motor_resistance_ohm': 'R_m, motor armature resistance (ohm)',
-    'torque_constant_nm_per_a': 'K_t, motor torque constant (N m/A)',
-    'back_emf_constant_vs_per_rad': 'K_e, motor back-EMF constant (V s/rad)',
-    'gear_ratio': 'N_g, gear ratio between motor and wheel',
-    'gravity_m_s2': 'g, gravitational acceleration (m/s^2)',
-    'pivot_inertia_kgm2': 'a = m1 L1^2 + m2 L2^2 + I1 used by the model (kg m^2); '
-                          '0 = computed from the masses (the paper preset sets 2.7635)',
-}
-
-
-def bike_parameters(values: dict) -> model.BikeParameters:
-    """``BikeParameters`` from the node's parameter values (pivot inertia 0 = computed).
-
-    Raises
-    ------
-    ValueError
-        If a value is not allowed (the message names it).
-    """
-    fields = {name: values[name] for name in _MODEL_FIELDS}
-    if fields['pivot_inertia_kgm2'] == 0.0:
-        fields['pivot_inertia_kgm2'] = None
-    return model.BikeParameters(**fields)
+#: While the bike is held longer than min_hold_s, log what the hold waits for this often (s).
+HOLD_LOG_PERIOD_S = 10.0
 
 
 class PlantNode(Node):
@@ -156,13 +138,18 @@ class PlantNode(Node):
                       'truth': p['truth_rate_hz']},
             physics_step_s=p['physics_step_s'], voltage_limit_v=p['supply_voltage_v'],
             push_duration_s=p['push_duration_s'])
+        hold = p['hold_until_controller']
+        self.hold = HoldRelease(start_ns, p['min_hold_s'])
         if self.mode == 'lockstep':
-            self.lockstep = LockstepPlant(self.core, p['control_period_s'], p['duration_s'])
+            self.lockstep = LockstepPlant(self.core, p['control_period_s'], p['duration_s'],
+                                          hold=hold)
             self.realtime = None
         else:
             self.lockstep = None
             self.realtime = RealtimePlant(self.core, p['command_timeout_s'], MAX_CATCH_UP_S,
-                                          p['duration_s'])
+                                          p['duration_s'], hold=hold)
+        if not hold:
+            self.hold.release(start_ns)
         self._accel_var = p['accel_noise_std_m_s2'] ** 2
         self._gyro_var = p['gyro_noise_std_rad_s'] ** 2
         self._wait_for = p['wait_for']
@@ -180,17 +167,15 @@ class PlantNode(Node):
                                                      self._on_voltage, contract.COMMAND_QOS)
         self.create_subscription(WrenchStamped, contract.DISTURBANCE_TOPIC, self._on_push,
                                  contract.STREAM_QOS)
+        self.create_subscription(Bool, contract.CONTROLLER_READY_TOPIC, self._on_ready,
+                                 contract.READY_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         #: Done when a run with ``duration_s > 0`` is over; ``main`` spins until then.
         self.finished = Future()
-        # Realtime with hold_until_controller: the bike is held still (a hand on it) until
-        # the controller is on the graph, then let go.
-        self._hold = self.mode == 'realtime' and p['hold_until_controller']
-        self._duration_s = p['duration_s']
-        self.phase = ('waiting for controller' if self.mode == 'lockstep' or self._hold
-                      else 'running')
+        self._running = 'holding' if hold else 'running'   # the phase once started
+        self.phase = 'waiting for controller' if self.mode == 'lockstep' else self._running
         self.commands_ignored = 0
         self._matched_since: float | None = None
         self._clock_ns: int | None = None
@@ -201,8 +186,7 @@ class PlantNode(Node):
         if self.mode == 'lockstep':
             self.create_timer(CLOCK_REPUBLISH_S, self._on_lockstep_timer, clock=self._steady)
         else:
-            if not self._hold:
-                self._publish(self.realtime.start())
+            self._publish(self.realtime.start())
             self.create_timer(1.0 / p['imu_rate_hz'], self._on_realtime_timer,
                               clock=self._steady)
         self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
@@ -211,89 +195,21 @@ class PlantNode(Node):
             f'plant: {self.mode}, preset {p["preset"]}, tilt {p["initial_tilt_deg"]:g} deg, '
             f'IMU {p["imu_rate_hz"]:g} Hz, encoder {p["encoder_rate_hz"]:g} Hz'
             + (f', period {p["control_period_s"]:g} s from t = {p["start_time_s"]:g} s'
-               if self.mode == 'lockstep' else ''))
+               if self.mode == 'lockstep' else '')
+            + ('; holding the bike until the controller is ready (controller/ready, then a '
+               f'command) and for at least {p["min_hold_s"]:g} s' if hold else
+               '; the bike is not held (hold_until_controller false)'))
 
     # --- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
-        r = params.rules(self)
-        positive = {'range': (0.0, None), 'min_exclusive': True}
-        r.declare('mode', 'realtime', 'realtime: follow the wall clock; lockstep: own the '
-                  'simulated time, one control period per command (/clock)',
-                  choices=MODES, read_only=True)
-        name = r.declare('preset', 'paper', 'Model parameter preset (paper: reproduces '
-                         'eq. (12); table1: Table 1 as printed); overridden field by field '
-                         'by the model parameters', choices=tuple(model.PRESETS),
-                         read_only=True)
-        base = model.preset(name)
-        for field in _MODEL_FIELDS:
-            default = getattr(base, field)
-            if field == 'pivot_inertia_kgm2':
-                r.declare(field, float(default or 0.0), _MODEL_DOC[field], range=(0.0, None))
-            else:
-                r.declare(field, float(default), _MODEL_DOC[field], **positive)
-        r.add_check(lambda v: bike_parameters(v) and None)
-        r.declare('initial_tilt_deg', 2.0, 'Initial tilt (deg)', range=(-90.0, 90.0),
-                  read_only=True)
-        r.declare('initial_tilt_rate_rad_s', 0.0, 'Initial tilt rate (rad/s)',
-                  range=(-50.0, 50.0), read_only=True)
-        r.declare('initial_wheel_angle_rad', 0.0, 'Initial wheel angle (rad)',
-                  range=(-1e6, 1e6), read_only=True)
-        r.declare('initial_wheel_speed_rad_s', 0.0, 'Initial wheel speed (rad/s)',
-                  range=(-1e4, 1e4), read_only=True)
-        r.declare('physics_step_s', 0.001, 'Largest RK4 step of the integration (s)',
-                  range=(0.0, 0.01), min_exclusive=True, read_only=True)
-        for stream, rate, what in (('imu', 200.0, 'imu/data_raw'),
-                                   ('encoder', 100.0, 'wheel/joint_states'),
-                                   ('truth', 100.0, 'state/true')):
-            r.declare(f'{stream}_rate_hz', rate, f'Sample rate of {what} (Hz); in lockstep '
-                      'there is also a sample at every control period boundary',
-                      range=(0.0, 10000.0), min_exclusive=True, read_only=True)
-        r.declare('control_period_s', 0.01, 'Lockstep: control period (s), one command each',
-                  range=(0.0, 1.0), min_exclusive=True, read_only=True)
-        r.declare('start_time_s', 1.0, 'Lockstep: simulated time of the first period (s)',
-                  range=(0.0, 1e6), read_only=True)
-        r.declare('duration_s', 0.0, 'Stop cleanly after this much simulated time (s); '
-                  '0 = run until stopped', range=(0.0, 1e6), read_only=True)
-        r.declare('command_timeout_s', 0.1, 'Realtime watchdog: 0 V when no command came for '
-                  'this long (s); 0 = off. (Lockstep waits for the command instead.)',
-                  range=(0.0, 10.0))
-        r.declare('supply_voltage_v', 12.0, 'Motor supply: commands are clipped to ± this (V)',
-                  range=(0.0, 100.0), min_exclusive=True)
-        r.declare('push_duration_s', 0.1, 'How long a push on disturbance/push lasts (s)',
-                  range=(0.0, 10.0), min_exclusive=True)
-        r.declare('imu_height_m', 0.25, 'Height of the IMU above the ground line (m)',
-                  range=(0.0, 2.0))
-        r.declare('gyro_bias_rad_s', sensors.DEFAULT_GYRO_BIAS_RAD_S,
-                  'Constant bias of the gyro x axis (rad/s)', range=(-1.0, 1.0))
-        r.declare('gyro_noise_std_rad_s', sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,
-                  'White noise on each gyro axis, standard deviation (rad/s)',
-                  range=(0.0, 1.0))
-        r.declare('accel_noise_std_m_s2', sensors.DEFAULT_ACCEL_NOISE_STD_M_S2,
-                  'White noise on each accelerometer axis, standard deviation (m/s^2)',
-                  range=(0.0, 10.0))
-        r.declare('noise_seed', 0, 'Seed of the sensor noise (same seed, same noise)',
-                  range=(0, 2 ** 31 - 1), read_only=True)
-        r.declare('encoder_counts_per_rev', sensors.DEFAULT_ENCODER_COUNTS_PER_REV,
-                  'Encoder counts per wheel revolution (64 per motor rev x 25:1 gear)',
-                  range=(1, 10_000_000), read_only=True)
-        r.declare('wait_for', 'auto', 'Lockstep: sensor subscribers needed before t_0 '
-                  '(ideal: state/true; imu: imu/data_raw and wheel/joint_states, and '
-                  'imu/data on the graph; auto: either), besides a motor/voltage_cmd '
-                  'publisher',
-                  choices=WAIT_FOR, read_only=True)
-        r.declare('diagnostics_period_s', 1.0, 'Period of /diagnostics (wall clock, s)',
-                  range=(0.05, 60.0), read_only=True)
-        r.declare('hold_until_controller', False, 'Realtime: hold the bike still at its '
-                  'initial state (as a hand would, no samples published) until the '
-                  'controller is on the graph (wait_for), then let go; duration_s counts from '
-                  'then and skipped_s includes the hold', read_only=True)
+        sim_params.declare(params.rules(self))
 
     def _apply_parameters(self, changed) -> None:
         values = params.changed(changed)
         if not hasattr(self, 'core'):  # declaration time: the constructor reads them
             return
-        if set(values) & set(_MODEL_FIELDS):
+        if set(values) & set(MODEL_FIELDS):
             self.core.params = bike_parameters(params.rules(self).values())
         imu = self.core.imu
         for name in ('imu_height_m', 'gyro_bias_rad_s', 'gyro_noise_std_rad_s',
@@ -361,15 +277,20 @@ class PlantNode(Node):
         now = time.monotonic()
         if self.phase == 'waiting for controller':
             if self._controller_settled(now):
-                self.phase = 'running'
+                self.phase = self._running
                 self._publish(self.lockstep.start())
-        elif self.phase == 'running' and now - self._last_clock_wall >= CLOCK_REPUBLISH_S:
-            self._publish_clock(self._clock_ns)
+                if self._running == 'running':
+                    self._publish_diagnostics('release')
+        elif self.phase in ('holding', 'running'):
+            if now - self._last_clock_wall >= CLOCK_REPUBLISH_S:
+                self._publish_clock(self._clock_ns)
 
     def _step_lockstep(self, voltage: float) -> None:
-        if self.phase != 'running':
+        if self.phase not in ('holding', 'running'):
             self.commands_ignored += 1  # before t_0 or after the end: not an answer
             return
+        if self.phase == 'holding' and math.isfinite(voltage):
+            self._hold_command(self.lockstep.t_k_ns)
         try:
             samples = self.lockstep.step(voltage)
         except ValueError as err:
@@ -380,23 +301,48 @@ class PlantNode(Node):
         if self.lockstep.finished:
             self._finish()
 
+    # --- the held bike ----------------------------------------------------------------------
+
+    def _on_ready(self, msg: Bool) -> None:
+        if self.hold.holding:
+            self.hold.on_ready(msg.data, self.core.t_ns)
+            self.get_logger().info(f'{contract.CONTROLLER_READY_TOPIC}: '
+                                   f'{str(bool(msg.data)).lower()} (holding the bike)')
+
+    def _hold_command(self, t_ns: int) -> None:
+        """A finite command arrived while the bike is held: let go at ``t_ns`` if due."""
+        self.hold.on_command()
+        if not self.hold.may_release(t_ns):
+            return
+        if self.lockstep is not None:
+            self.lockstep.release()
+        else:
+            for s in self.realtime.release(t_ns):
+                self._publish(s)
+        self.hold.release(self.core.t_ns)
+        self.phase = 'running'
+        ready = self.hold.ready_since_ns
+        self.get_logger().info(
+            f'let go of the bike at t = {convert.exact_s(self.core.t_ns)} s, held for '
+            f'{self.hold.held_s(self.core.t_ns):.3f} s (controller ready since '
+            f'{convert.exact_s(ready) if ready is not None else "?"} s)')
+        self._publish_diagnostics('release')
+
     # --- realtime ---------------------------------------------------------------------------
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
     def _on_realtime_timer(self) -> None:
-        if self.phase == 'waiting for controller' and self._controller_settled(time.monotonic()):
-            # Let go of the held bike: time restarts now, from the initial state.
-            self.core.skip_to(self._now_ns())
-            self.realtime = RealtimePlant(self.core, self.realtime.command_timeout_s,
-                                          MAX_CATCH_UP_S, self._duration_s)
-            self.phase = 'running'
-            self._publish(self.realtime.start())
-        if self.phase != 'running':
+        if self.phase not in ('holding', 'running'):
             return
         for s in self.realtime.tick(self._now_ns()):
             self._publish(s)
+        if self.phase == 'holding' and self.hold.held_s(self.core.t_ns) > self.hold.min_hold_ns \
+                * 1e-9 + HOLD_LOG_PERIOD_S:
+            self.get_logger().info(f'holding the bike, waiting for '
+                                   f'{self.hold.waiting_for(self.core.t_ns)}',
+                                   throttle_duration_sec=HOLD_LOG_PERIOD_S)
         if self.realtime.finished:
             self._finish()
 
@@ -406,22 +352,25 @@ class PlantNode(Node):
         if self.lockstep is not None:
             self._step_lockstep(msg.data)
             return
-        if self.phase != 'running':
+        if self.phase not in ('holding', 'running'):
             self.commands_ignored += 1
             return
+        now = self._now_ns()
         rejected = self.core.counters.commands_rejected
-        for s in self.realtime.command(msg.data, self._now_ns()):
+        for s in self.realtime.command(msg.data, now):
             self._publish(s)
         if self.core.counters.commands_rejected > rejected:
             self.get_logger().warning(f'command refused: {self.core.counters.last_rejection}',
                                       throttle_duration_sec=1.0)
+        elif self.phase == 'holding':
+            self._hold_command(max(now, self.core.t_ns))
 
     def _on_reset(self, request, response):
         """``~/reset``: the initial state from now on (time goes on)."""
         if self.phase == 'finished':
             response.success, response.message = False, 'refused: the run is over'
             return response
-        if self.realtime is not None and self.phase == 'running':
+        if self.realtime is not None and self.phase in ('holding', 'running'):
             for s in self.realtime.tick(self._now_ns()):
                 self._publish(s)
         self.core.reset_state(self._initial_state)
@@ -454,7 +403,7 @@ class PlantNode(Node):
 
     def _finish(self) -> None:
         self.phase = 'finished'
-        self._publish_diagnostics()
+        self._publish_diagnostics('finished')
         # Let the last samples reach their (reliable) subscribers before the process ends.
         # Acknowledgements may only come with the writer's next heartbeat, so the wait is
         # bounded as a whole: the data itself has been sent by then.
@@ -463,17 +412,24 @@ class PlantNode(Node):
             left = deadline - time.monotonic()
             if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
                 break
-        t0 = (self.lockstep or self.realtime).t0_ns
         self.get_logger().info(f'finished at t = {self.core.t_ns * 1e-9:.3f} s '
-                               f'({(self.core.t_ns - t0) * 1e-9:.3f} s simulated)')
+                               f'({self._elapsed_s():.3f} s simulated since the release)')
         self.finished.set_result(True)
 
-    def _publish_diagnostics(self) -> None:
+    def _elapsed_s(self) -> float:
+        """Simulated time since the release (s); 0 while the bike is held."""
+        released = self.hold.released_ns
+        return 0.0 if released is None else (self.core.t_ns - released) * 1e-9
+
+    def _publish_diagnostics(self, report: str = 'periodic') -> None:
+        """The plant's status: ``report`` is 'periodic', 'release' (at the release instant,
+        stamped with it) or 'finished'."""
         now = time.monotonic()
         wall0, sim0 = self._diag_last
-        if now > wall0:
-            self._rtf = (self.core.t_ns - sim0) * 1e-9 / (now - wall0)
-        self._diag_last = (now, self.core.t_ns)
+        if report == 'periodic':
+            if now > wall0:
+                self._rtf = (self.core.t_ns - sim0) * 1e-9 / (now - wall0)
+            self._diag_last = (now, self.core.t_ns)
         c = self.core.counters
         x = self.core.state
         status = self.realtime.watchdog_status() if self.realtime is not None else None
@@ -484,13 +440,27 @@ class PlantNode(Node):
         if watchdog and status.tripped:
             level = 'WARN'
             message = status.message
-        elif watchdog:
+        elif watchdog and self.phase == 'running':
             message = 'running, no command yet (0 V applied)'
+        if self.phase == 'holding':
+            held_s = self.hold.held_s(self.core.t_ns)
+            level = 'WARN' if self.core.t_ns > self.hold.earliest_ns else 'OK'
+            message = (f'holding the bike at its initial state for {held_s:.1f} s, waiting '
+                       f'for {self.hold.waiting_for(self.core.t_ns)}')
+        elif report == 'release':
+            message = (f'let go of the bike at t = {convert.exact_s(self.core.t_ns)} s after '
+                       f'holding it {self.hold.held_s(self.core.t_ns):.3f} s')
+        released = self.hold.released_ns
         values = {
-            'mode': self.mode, 'phase': self.phase,
+            'report': report, 'mode': self.mode, 'phase': self.phase,
             # Full precision as text (in realtime this is the wall clock's epoch time).
             'sim_time_s': f'{self.core.t_ns * 1e-9:.6f}',
-            'elapsed_s': (self.core.t_ns - (self.lockstep or self.realtime).t0_ns) * 1e-9,
+            contract.DIAG_KEY_RELEASED_AT: '' if released is None else convert.exact_s(released),
+            'held_s': self.hold.held_s(self.core.t_ns),
+            'min_hold_s': self.hold.min_hold_ns * 1e-9,
+            'controller_ready': ('never received' if self.hold.ready is None
+                                 else str(self.hold.ready).lower()),
+            'elapsed_s': self._elapsed_s(),
             'real_time_factor': self._rtf,
             'commands_received': c.commands_received, 'commands_rejected': c.commands_rejected,
             'commands_ignored': self.commands_ignored,
