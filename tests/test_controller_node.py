@@ -21,11 +21,11 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from support import executable
 
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
-from rwbike_msgs_py import contract, convert, params
+from rwbike_msgs_py import contract, convert
 
 WAIT_S = 30.0
 #: A state the paper's LQR answers without saturating: 0.5° of tilt, a little rate.
@@ -344,6 +344,54 @@ def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
     assert plant.diag['mode'] == 'lockstep' and plant.diag['ticks'] == '3'
 
 
+def test_ready_waits_for_a_valid_imu_and_the_ticks_go_on_meanwhile(processes, ros_node):
+    # Lockstep, IMU sensing. While the filter calibrates (imu/data flagged not valid) every
+    # tick is computed — the loop must not stall — with 0 V, nothing arms, and
+    # controller/ready stays False; the first valid estimate arms it, ready goes True.
+    start_controller(processes, {'use_sim_time': True, 'sensing': 'imu',
+                                 'lockstep_wait_timeout_s': 5.0, 'diagnostics_period_s': 0.1})
+    plant = Plant(ros_node, sim_time=True)
+    ready: list[bool] = []
+    ros_node.node.create_subscription(Bool, contract.CONTROLLER_READY_TOPIC,
+                                      lambda m: ready.append(m.data), contract.READY_QOS)
+    plant.wait_connected(plant.imu, plant.wheel, plant.clock)
+    ros_node.spin_until(lambda: ready == [False], timeout=WAIT_S,
+                        what='the latched controller/ready False')
+    t0, dt = convert.s_to_ns(1.0), convert.s_to_ns(0.01)
+    tilt = math.radians(0.5)
+    calibrating = convert.CALIBRATING_ROLL_VARIANCE_RAD2
+
+    def tick(k, valid):
+        t = t0 + k * dt
+        msg = convert.roll_imu(tilt, 0.0, t, contract.IMU_FRAME, roll_variance=1e-4,
+                               valid=valid)
+        assert (msg.orientation_covariance[0] == calibrating) != valid
+        plant.imu.publish(msg)
+        plant.wheel.publish(convert.wheel_to_joint_state(0.0, 0.0, t))
+
+        def answered():   # /clock = t_k until the command comes (as the plant does)
+            plant.send_clock(t)
+            plant.probe.spin_for(0.02)
+            return len(plant.voltages) > k
+        plant.probe.spin_until(answered, timeout=WAIT_S, what=f'the command of tick {k}')
+
+    for k in range(10):
+        tick(k, valid=False)
+    assert plant.voltages == [0.0] * 10 and ready == [False]
+    plant.wait_diag(lambda d: 'not_ready:imu' in d[contract.DIAG_KEY_FAULT]
+                    and d['supervisor_state'] == 'DISARMED' and d['ready'] == 'false',
+                    'not_ready:imu in the diagnostics')
+    for k in range(10, 15):
+        tick(k, valid=True)
+    lqr = make_strategy('lqr')
+    assert plant.voltages[10] == pytest.approx(lqr.compute([tilt, 0, 0, 0]).voltage)
+    ros_node.spin_until(lambda: ready == [False, True], timeout=WAIT_S,
+                        what='controller/ready True')
+    plant.wait_diag(lambda d: d['supervisor_state'] == 'ARMED' and d['ready'] == 'true',
+                    'armed in the diagnostics')
+    assert plant.diag['stale_ticks'] == '0'
+
+
 # --- process behaviour ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
@@ -382,21 +430,3 @@ def test_namespace_and_remapping_move_the_topics(processes, ros_node):
 
 def test_executable_is_installed():
     assert executable('rwbike_control', 'controller').exists()
-
-
-def test_installed_params_file_holds_the_node_defaults():
-    import rclpy
-    import yaml
-
-    from rwbike_control.controller_node import ControllerNode
-    with open(config_file()) as f:
-        values = yaml.safe_load(f)['/**']['ros__parameters']
-    context = rclpy.context.Context()
-    rclpy.init(context=context)  # no arguments: the node's own defaults
-    node = ControllerNode(context=context)
-    try:
-        assert {n: node.get_parameter(n).value for n in values} == values
-        assert set(values) == set(params.rules(node).names)  # every parameter is there
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)

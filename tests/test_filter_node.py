@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 
 from rwbike_msgs_py import contract, convert
 
@@ -37,12 +37,17 @@ class RawImu:
         node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
                                  contract.DIAGNOSTICS_QOS)
 
+        self.changes: list[tuple[int, dict]] = []   # (stamp, values) of 'change' reports
+
     def _on_diag(self, msg):
         for status in msg.status:
             if status.name.startswith(contract.FILTER_NODE):
                 self.diag.clear()
                 self.diag.update(convert.diagnostic_values(status))
                 self.diag['message'] = status.message
+                if self.diag.get('report') == 'change':
+                    self.changes.append((convert.stamp_to_ns(msg.header.stamp),
+                                         dict(self.diag)))
 
     def wait_for_filter(self):
         self.probe.spin_until(lambda: self.pub.get_subscription_count() >= 1
@@ -227,23 +232,63 @@ def test_bad_start_up_parameter_ends_with_a_clear_message(processes):
     assert 'time_constant_s refused at start-up' in log and 'Traceback' not in log, log
 
 
-def test_filter_tracks_the_simulated_plant_in_lockstep(processes, ros_node):
+def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ros_node):
+    raw = RawImu(ros_node)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'calibration_duration_s': 0.5})
+    raw.wait_for_filter()
+    # 0.5 s of an IMU turning steadily at 0.2 rad/s (a bike tipping over), then at rest.
+    for i in range(100):
+        tilt = 0.2 * i * DT_NS * 1e-9
+        raw.send(T0_NS + i * DT_NS, [0.0, G * math.sin(tilt), G * math.cos(tilt)],
+                 [0.2 + 0.01, 0.0, 0.0])
+        if i % 5 == 4:
+            raw.probe.spin_until(lambda i=i: len(raw.out) >= i - 4, timeout=10,
+                                 what='filter output')
+    raw.send_static(math.radians(2.0), 300, bias=0.01, noise=0.03, seed=2,
+                    t0=T0_NS + 100 * DT_NS)
+    valid = [convert.imu_estimate_valid(m) for m in raw.out]
+    first_valid = valid.index(True)
+    assert not any(valid[:first_valid]) and all(valid[first_valid:])
+    assert first_valid >= 100 + 100      # a whole window at rest after the refused one
+    raw.probe.spin_until(lambda: any(v['calibration'] == 'done' for _, v in raw.changes),
+                         timeout=10, what='the calibration reported done')
+    refused = [(t, v) for t, v in raw.changes if v['calibration_refusals'] == '1'
+               and v['calibration'] == 'running']
+    assert refused and refused[0][0] == T0_NS + 100 * DT_NS   # stamped with its sample
+    assert 'gyro std' in refused[0][1]['calibration_last_refusal'] \
+        or 'tilt drift' in refused[0][1]['calibration_last_refusal']
+    done = next(v for _, v in raw.changes if v['calibration'] == 'done')
+    assert float(done['gyro_bias_x_rad_s']) == pytest.approx(0.01, abs=0.002)
+    log = processes.log_of(proc)
+    assert 'calibration window 1 refused' in log and 'trying again' in log, log
+    assert 'calibrated at' in log
+
+
+def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(processes,
+                                                                              ros_node):
     """Plant (lockstep, sensor noise and gyro bias) → filter (sim time) → probe controller.
 
-    The probe balances the bike with the paper's LQR on the *filtered* tilt and tilt rate
+    The plant holds the bike for its minimum hold (1.5 s); the filter calibrates on it. The
+    probe says ``controller/ready`` once the filter's output is valid, as the controller
+    does, and balances the bike with the paper's LQR on the *filtered* tilt and tilt rate
     (wheel state from the truth), answering each period only once it holds the filter's
-    output stamped t_k, as the controller does.
+    output stamped t_k.
     """
     k_lqr = np.array([-435.5, -92.50, -0.0095, -1.1245])
     node = ros_node.node
-    truth, est, answered = {}, {}, set()
+    truth, est, valid, answered = {}, {}, {}, set()
     pub = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
+    ready = node.create_publisher(Bool, contract.CONTROLLER_READY_TOPIC, contract.READY_QOS)
+    ready.publish(Bool(data=False))
 
     def answer():
         for stamp in sorted(set(truth) & set(est) - answered):
             answered.add(stamp)
             x = truth[stamp].copy()
             x[0], x[1] = est[stamp]
+            if valid[stamp] and not any(valid[s] for s in answered - {stamp}):
+                ready.publish(Bool(data=True))
             pub.publish(convert.voltage_msg(float(np.clip(-k_lqr @ x, -12.0, 12.0))))
 
     def on_truth(msg):
@@ -251,7 +296,9 @@ def test_filter_tracks_the_simulated_plant_in_lockstep(processes, ros_node):
         answer()
 
     def on_est(msg):
-        est[convert.stamp_to_ns(msg.header.stamp)] = convert.imu_roll(msg)
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        est[stamp] = convert.imu_roll(msg)
+        valid[stamp] = convert.imu_estimate_valid(msg)
         answer()
 
     node.create_subscription(JointState, contract.TRUE_STATE_TOPIC, on_truth,
@@ -262,17 +309,21 @@ def test_filter_tracks_the_simulated_plant_in_lockstep(processes, ros_node):
     processes.start('rwbike_imu', 'complementary_filter', params={'use_sim_time': True})
     plant = processes.start('rwbike_plant', 'sim', params={
         'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
-    ros_node.spin_until(lambda: plant.poll() is not None, timeout=60,
+    ros_node.spin_until(lambda: plant.poll() is not None, timeout=90,
                         what='the lockstep run to end')
     assert plant.returncode == 0, processes.dump_logs()
 
-    boundaries = [T0_NS + k * 10_000_000 for k in range(201)]
+    release = 150                     # the default minimum hold, 1.5 s
+    boundaries = [T0_NS + k * 10_000_000 for k in range(release + 201)]
     assert sorted(truth) == boundaries and set(boundaries) <= set(est)
+    # Not valid while calibrating (the first 1 s of samples), valid from then on.
+    flags = [valid[s] for s in boundaries]
+    assert flags[:100] == [False] * 100 and all(flags[101:])
     err = np.array([est[s][0] - truth[s][0] for s in boundaries])
-    # The accelerometer sees the bike's tilt acceleration too: at t_0, when the filter
-    # initialises from it, f_y = g sin θ − r θ̈ reads about 0.85° for the true 2°; that error
-    # then decays with the time constant, while the gyro bias (0.01 rad/s) is learnt.
-    assert abs(err[0] - math.radians(0.85 - 2.0)) < math.radians(0.6)
-    assert np.max(np.abs(err)) < math.radians(2.0)
-    assert np.mean(np.abs(err[100:])) < math.radians(0.3)
+    # Calibrated at rest: the tilt is right when the bike is let go, and stays right while
+    # it balances (the bias, 0.01 rad/s, was learnt before).
+    assert np.max(np.abs(err[101:release + 1])) < math.radians(0.1)
+    assert np.max(np.abs(err[release:])) < math.radians(0.3)
+    rates = np.array([est[s][1] - truth[s][1] for s in boundaries[101:release + 1]])
+    assert abs(rates.mean()) < 0.002
     assert abs(truth[boundaries[-1]][0]) < math.radians(0.5)  # balanced on the estimate

@@ -18,9 +18,10 @@ MS = 1_000_000
 RATES = {'imu': 200.0, 'encoder': 100.0, 'truth': 100.0}
 G = 9.81
 BIAS = 0.01
+TILT_2DEG = (math.radians(2.0), 0.0, 0.0, 0.0)
 
 
-def _core(x0=(math.radians(2.0), 0.0, 0.0, 0.0), noise=0.0):
+def _core(x0=TILT_2DEG, noise=0.0):
     imu = sensors.ImuModel(0.25, G, BIAS, noise, noise, np.random.default_rng(0))
     return PlantCore(model.preset('paper'), x0, START, imu=imu,
                      encoder=sensors.EncoderModel(1600), rates_hz=RATES)

@@ -3,10 +3,16 @@
 import math
 
 import pytest
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_share_directory
 from rclpy.parameter import Parameter
 
+from rwbike_control.controller_node import ControllerNode
+from rwbike_imu.filter_node import FilterNode
 from rwbike_msgs_py import params
 from rwbike_msgs_py.params import ParameterRule
+from rwbike_plant.sim_node import PlantNode
 
 
 @pytest.mark.parametrize('rule, value, reason', [
@@ -97,3 +103,35 @@ def test_validator_refuses_with_a_reason_and_has_no_side_effects(node):
     result = node.set_parameters([Parameter('mode', value='b')])[0]
     assert not result.successful and 'read-only' in result.reason
     assert r.values() == {'lo': 3.0, 'hi': 4.0, 'mode': 'a'}
+
+
+#: Values the loop's params files set differently from the node's own default (they may tune;
+#: today they only restate). {file: {parameter: value}}
+TUNED: dict = {'plant.yaml': {}, 'imu_filter.yaml': {}, 'controller.yaml': {}}
+
+
+@pytest.mark.parametrize('file_name', sorted(TUNED))
+def test_params_files_only_restate_or_tune_the_node_defaults(file_name):
+    # The nodes' own defaults are a working system: a params file names only parameters the
+    # node declares, with the same type, and holds its default unless listed in TUNED.
+    node_class = {'plant.yaml': PlantNode, 'imu_filter.yaml': FilterNode,
+                  'controller.yaml': ControllerNode}[file_name]
+    path = f'{get_package_share_directory("rwbike_bringup")}/config/{file_name}'
+    with open(path) as f:
+        values = yaml.safe_load(f)['/**']['ros__parameters']
+    context = rclpy.context.Context()
+    rclpy.init(context=context)  # no arguments: the node's own defaults
+    node = node_class(context=context)
+    try:
+        declared = set(params.rules(node).names)
+        assert set(values) <= declared, sorted(set(values) - declared)
+        if file_name == 'controller.yaml':   # it lists every parameter of the node
+            assert set(values) == declared, sorted(declared - set(values))
+        defaults = {n: node.get_parameter(n).value for n in values}
+        assert {n: type(v) for n, v in values.items()} == {
+            n: type(v) for n, v in defaults.items()}
+        assert {n: v for n, v in values.items() if n not in TUNED[file_name]} == {
+            n: v for n, v in defaults.items() if n not in TUNED[file_name]}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

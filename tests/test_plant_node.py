@@ -1,7 +1,10 @@
 """The simulated plant node as a real process (``ros2 run rwbike_plant sim``).
 
 The test process holds a probe node that plays the controller: in lockstep it answers every
-``state/true`` sample with a voltage, which is what lets the plant advance.
+``state/true`` sample with a voltage, which is what lets the plant advance. The tests of the
+dynamics, the watchdog and the parameters start the plant with
+``hold_until_controller:=false`` (the bike let go at once); the held bike has tests of its
+own (the probe then also says ``controller/ready``).
 """
 
 import math
@@ -16,7 +19,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 
 from rwbike_msgs_py import contract, convert
 from rwbike_plant import model
@@ -88,7 +91,8 @@ def latest_diagnostics(probe):
 
 
 def lockstep_params(**extra):
-    p = {'mode': 'lockstep', 'duration_s': 0.3, 'diagnostics_period_s': 0.1}
+    p = {'mode': 'lockstep', 'duration_s': 0.3, 'diagnostics_period_s': 0.1,
+         'hold_until_controller': False}
     p.update(extra)
     return p
 
@@ -214,7 +218,7 @@ def test_realtime_watchdog_clipping_and_rejection_in_diagnostics(processes, ros_
     pub = ros_node.node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
     proc = processes.start('rwbike_plant', 'sim', params={
         'mode': 'realtime', 'diagnostics_period_s': 0.1, 'command_timeout_s': 0.1,
-        'initial_tilt_deg': 0.0})
+        'initial_tilt_deg': 0.0, 'hold_until_controller': False})
 
     ros_node.spin_until(lambda: diag.get('watchdog_active') == 'True', timeout=20,
                         what='diagnostics before any command')
@@ -246,6 +250,126 @@ def test_realtime_watchdog_clipping_and_rejection_in_diagnostics(processes, ros_
     assert all((b - a) % 5_000_000 == 0 for a, b in zip(stamps, stamps[1:]))
 
 
+# --- the held bike ----------------------------------------------------------------------------
+
+class ReadyController(Controller):
+    """The probe as a controller that also publishes ``controller/ready``: False at start,
+    True from its ``ready_at``-th answer on (``None``: never)."""
+
+    def __init__(self, probe, law, ready_at=None):
+        super().__init__(probe, law)
+        self.ready_at = ready_at
+        self.ready_pub = probe.node.create_publisher(Bool, contract.CONTROLLER_READY_TOPIC,
+                                                     contract.READY_QOS)
+        self.ready_pub.publish(Bool(data=False))
+
+    def _on_truth(self, msg):
+        if self.ready_at is not None and len(self.truth) == self.ready_at:
+            self.ready_pub.publish(Bool(data=True))
+        super()._on_truth(msg)
+
+
+def diagnostics_log(probe):
+    """Every status of the plant on /diagnostics, in arrival order: (stamp_ns, level,
+    message, values)."""
+    seen: list = []
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.startswith('plant'):
+                level = int.from_bytes(status.level, 'little') \
+                    if isinstance(status.level, bytes) else int(status.level)
+                seen.append((convert.stamp_to_ns(msg.header.stamp), level, status.message,
+                             convert.diagnostic_values(status)))
+
+    probe.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag, 100)
+    return seen
+
+
+@pytest.mark.parametrize('ready_at', [5, 30])
+def test_lockstep_holds_the_bike_until_ready_and_lets_go_on_a_boundary(processes, ros_node,
+                                                                        ready_at):
+    # min_hold_s 0.2 s: the earliest release is at period 20. Ready at period 5: let go
+    # exactly there (deterministic). Ready at period 30, after the minimum: let go at the
+    # first command the plant receives after the ready signal (30, or later if DDS delivers
+    # the ready after that command: the two topics are not ordered).
+    ctrl = ReadyController(ros_node, lqr_law, ready_at=ready_at)
+    diags = diagnostics_log(ros_node)
+    proc = processes.start('rwbike_plant', 'sim', params=lockstep_params(
+        hold_until_controller=True, min_hold_s=0.2, duration_s=0.2, noise_seed=4))
+    ros_node.spin_until(lambda: proc.poll() is not None, timeout=30, what='the plant exit')
+    ros_node.spin_for(0.2)
+    assert proc.returncode == 0 and 'Traceback' not in processes.log_of(proc)
+    report = [d for d in diags if d[3].get('report') == 'release']
+    assert len(report) == 1, diags
+    stamp, level, message, values = report[0]
+    release_ns = convert.exact_s_to_ns(values[contract.DIAG_KEY_RELEASED_AT])
+    release_k = (release_ns - T0_NS) // PERIOD_NS
+    assert stamp == release_ns == T0_NS + release_k * PERIOD_NS   # stamped at the release
+    if ready_at < 20:
+        assert release_k == 20
+    else:
+        assert ready_at <= release_k <= ready_at + 5
+    stamps = [t for t, _ in ctrl.truth]
+    assert stamps == [T0_NS + k * PERIOD_NS for k in range(release_k + 21)]
+    truth = np.array([x for _, x in ctrl.truth])
+    x0 = [math.radians(2.0), 0.0, 0.0, 0.0]
+    # Held: the bike at rest at its initial state, every period answered.
+    np.testing.assert_array_equal(truth[:release_k + 1], [x0] * (release_k + 1))
+    # Let go at t_release: from there exactly the free bike under the commands.
+    expected = offline('paper', x0, ctrl.commands[release_k:release_k + 20])
+    np.testing.assert_allclose(truth[release_k:], expected, rtol=0, atol=1e-9)
+    assert np.abs(truth[release_k + 1:, 1]).min() > 0   # it moves
+    assert 'let go of the bike' in message and values['phase'] == 'running'
+    held = [d for d in diags if d[3]['phase'] == 'holding']
+    assert held and all(d[3][contract.DIAG_KEY_RELEASED_AT] == '' for d in held)
+    assert diags[-1][3]['phase'] == 'finished' and float(diags[-1][3]['elapsed_s']) == \
+        pytest.approx(0.2)
+    assert int(diags[-1][3]['period']) == release_k + 20
+    assert 'let go of the bike at t = ' in processes.log_of(proc)
+
+
+def test_held_samples_are_a_bike_at_rest_and_the_filter_can_calibrate(processes, ros_node):
+    # IMU: gravity at the initial tilt + bias + noise; gyro: bias + noise; encoder constant.
+    ctrl = ReadyController(ros_node, lqr_law, ready_at=None)
+    imu = ros_node.collect(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
+    wheel = ros_node.collect(JointState, contract.WHEEL_TOPIC, contract.STREAM_QOS)
+    processes.start('rwbike_plant', 'sim', params=lockstep_params(
+        hold_until_controller=True, duration_s=0.0, initial_tilt_deg=3.0,
+        gyro_bias_rad_s=0.02))
+    ros_node.spin_until(lambda: len(imu) >= 401, timeout=60, what='2 s of held samples')
+    accel, gyro = (np.array([convert.imu_vectors(m)[i] for m in imu[:401]]) for i in (0, 1))
+    assert math.atan2(accel[:, 1].mean(), accel[:, 2].mean()) == pytest.approx(
+        math.radians(3.0), abs=math.radians(0.05))
+    assert gyro[:, 0].mean() == pytest.approx(0.02, abs=0.002)
+    assert gyro[:, 0].std() == pytest.approx(0.005, rel=0.2)   # the default noise
+    assert {convert.joint_state_to_wheel(m) for m in wheel} == {(0.0, 0.0)}
+    assert all(np.array_equal(x, [math.radians(3.0), 0, 0, 0]) for _, x in ctrl.truth)
+
+
+def test_a_plant_without_a_ready_controller_holds_for_ever_and_says_so(processes, ros_node):
+    # Realtime, no controller at all: the bike is never dropped, and the diagnostics say
+    # why once a second (WARN once the minimum hold is over).
+    diags = diagnostics_log(ros_node)
+    truth = ros_node.collect(JointState, contract.TRUE_STATE_TOPIC, contract.STREAM_QOS)
+    proc = processes.start('rwbike_plant', 'sim', params={'min_hold_s': 0.5})
+    ros_node.spin_until(lambda: len([d for d in diags if d[3]['report'] == 'periodic']) >= 4,
+                        timeout=60, what='four periodic reports')
+    periodic = [d for d in diags if d[3]['report'] == 'periodic']
+    assert all(d[3]['phase'] == 'holding' and d[3][contract.DIAG_KEY_RELEASED_AT] == ''
+               for d in periodic), periodic
+    held = [float(d[3]['held_s']) for d in periodic]
+    assert all(b > a for a, b in zip(held, held[1:]))
+    late = [d for d in periodic if float(d[3]['held_s']) > 0.5]
+    assert late and all(d[1] == 1 for d in late)          # WARN
+    assert all('waiting for the controller to be ready (controller/ready: never received)'
+               in d[2] for d in late), late[-1][2]
+    x0 = [math.radians(2.0), 0.0, 0.0, 0.0]
+    assert len(truth) > 100
+    assert all(np.array_equal(convert.joint_state_to_state(m), x0) for m in truth)
+    assert proc.poll() is None
+
+
 def _set(probe, client, name, value):
     future = client.set_parameters([Parameter(name, value=value)])
     probe.spin_until(future.done, timeout=10, what=f'setting {name}')
@@ -256,7 +380,8 @@ def test_parameters_are_validated_and_applied_at_run_time(processes, ros_node):
     diag = latest_diagnostics(ros_node)
     pub = ros_node.node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
     processes.start('rwbike_plant', 'sim', params={'diagnostics_period_s': 0.1,
-                                                   'initial_tilt_deg': 0.0})
+                                                   'initial_tilt_deg': 0.0,
+                                                   'hold_until_controller': False})
     client = AsyncParameterClient(ros_node.node, contract.PLANT_NODE)
     assert client.wait_for_services(timeout_sec=20)
 

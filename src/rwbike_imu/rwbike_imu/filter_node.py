@@ -106,8 +106,8 @@ def filter_config(values: dict) -> FilterConfig:
 class FilterNode(Node):
     """The complementary filter node (see the module docstring)."""
 
-    def __init__(self):
-        super().__init__(contract.FILTER_NODE)
+    def __init__(self, **kwargs):
+        super().__init__(contract.FILTER_NODE, **kwargs)
         rules = params.rules(self)
         defaults = FilterConfig()
         for name in _CONFIG_FIELDS:

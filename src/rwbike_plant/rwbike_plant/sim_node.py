@@ -112,8 +112,8 @@ HOLD_LOG_PERIOD_S = 10.0
 class PlantNode(Node):
     """The simulated plant node (see the module docstring)."""
 
-    def __init__(self):
-        super().__init__(contract.PLANT_NODE)
+    def __init__(self, **kwargs):
+        super().__init__(contract.PLANT_NODE, **kwargs)
         self._declare_parameters()
         p = params.rules(self).values()
         self.mode = p['mode']
@@ -189,6 +189,7 @@ class PlantNode(Node):
             self._publish(self.realtime.start())
             self.create_timer(1.0 / p['imu_rate_hz'], self._on_realtime_timer,
                               clock=self._steady)
+            self._publish_diagnostics('start' if hold else 'release')
         self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
                           clock=self._steady)
         self.get_logger().info(
@@ -279,8 +280,7 @@ class PlantNode(Node):
             if self._controller_settled(now):
                 self.phase = self._running
                 self._publish(self.lockstep.start())
-                if self._running == 'running':
-                    self._publish_diagnostics('release')
+                self._publish_diagnostics('start' if self._running == 'holding' else 'release')
         elif self.phase in ('holding', 'running'):
             if now - self._last_clock_wall >= CLOCK_REPUBLISH_S:
                 self._publish_clock(self._clock_ns)
@@ -422,8 +422,8 @@ class PlantNode(Node):
         return 0.0 if released is None else (self.core.t_ns - released) * 1e-9
 
     def _publish_diagnostics(self, report: str = 'periodic') -> None:
-        """The plant's status: ``report`` is 'periodic', 'release' (at the release instant,
-        stamped with it) or 'finished'."""
+        """The plant's status: ``report`` is 'periodic', 'start' (the first sample, the bike
+        held), 'release' (at the release instant, stamped with it) or 'finished'."""
         now = time.monotonic()
         wall0, sim0 = self._diag_last
         if report == 'periodic':
