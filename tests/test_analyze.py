@@ -19,7 +19,7 @@ from rwbike_bringup import cli, plots
 from rwbike_bringup.commands.analyze import analyze_bag, contract_run_topics
 from rwbike_control import closed_loop
 from rwbike_control.criteria import evaluate
-from rwbike_msgs_py import bag, contract
+from rwbike_msgs_py import bag, contract, convert
 
 TOPICS = contract_run_topics()
 CONTROL_LOOP = 'controller: control loop'
@@ -66,6 +66,45 @@ def test_analysis_equals_criteria_of_the_trajectory(runs, index):
     assert [(s['t_s'], s['from'], s['to']) for s in report['strategy_switches']] == [
         (1.0, 'lqr', 'lmpc'), (2.0, 'lmpc', 'lqr')]
     assert [(f['t_s'], f['fault']) for f in report['faults']] == [(1.5, 'stale_input')]
+
+
+@pytest.mark.parametrize('release_s', [None, 0.0, 1.5])
+def test_the_run_starts_at_the_release_of_the_held_bike(tmp_path, capsys, release_s):
+    # A bag as the plant writes it: the held bike (constant, commands ignored) from 0 s, the
+    # release in the plant's diagnostics, then the run. The criteria are the run's from the
+    # release; a bag without a release (older bags) starts at its first sample.
+    held = 0.0 if release_s is None else release_s
+    traj = closed_loop.simulate('lqr', closed_loop.initial_state(2.0), 3.0)
+    n_held = int(round(held / 0.01))
+    t = np.concatenate([np.arange(n_held) * 0.01, held + traj.t])
+    x = np.concatenate([np.tile(traj.x[0], (n_held, 1)), traj.x])
+    tc = np.concatenate([np.arange(n_held) * 0.01, held + traj.t_control])
+    vc = np.concatenate([np.full(n_held, 12.0), traj.v_control])
+    diagnostics = []
+    if release_s is not None:
+        release_ns = 1_000_000_000 + int(round(held * 1e9))
+        plant = bag.StatusSpec('plant: simulated plant', 0, 'let go', 'rwbike_sim', {
+            'report': 'release', contract.DIAG_KEY_RELEASED_AT: convert.exact_s(release_ns)})
+        holding = bag.StatusSpec('plant: simulated plant', 0, 'holding', 'rwbike_sim', {
+            contract.DIAG_KEY_RELEASED_AT: ''})
+        diagnostics = [(0.0, [holding]), (held, [plant])]
+    path = tmp_path / 'held'
+    bag.write_trajectory_bag(path, TOPICS, t, x, tc, vc, diagnostics=diagnostics)
+    report, series = analyze_bag(path)
+    direct = evaluate(traj.t, traj.tilt, window_s=3.0).as_dict()
+    for key, value in direct.items():
+        assert report['criteria'][key] == pytest.approx(value, abs=1e-9), key
+    assert series.t_tilt_s == pytest.approx(traj.t, abs=1e-9)
+    assert series.t_voltage_s == pytest.approx(traj.t_control, abs=1e-9)
+    assert report['voltage']['max_abs_v'] == pytest.approx(traj.max_abs_voltage(), abs=1e-12)
+    assert report['t0_source'] == ('first sample' if release_s is None else 'release')
+    assert report['held_s'] == pytest.approx(held, abs=1e-9)
+    assert report['t0_s'] == pytest.approx(1.0 + held)
+    if release_s is not None:   # the diagnostics before t_0 are kept, at negative times
+        assert [e.t_s for e in series.diagnostics] == pytest.approx([-held, 0.0])
+    assert cli.main(['analyze', str(path)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith('t_0:'))
+    assert ('release of the held bike' in line) == (release_s is not None), line
 
 
 def test_saturated_run_spends_time_at_the_limit(runs):

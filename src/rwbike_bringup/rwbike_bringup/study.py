@@ -65,6 +65,8 @@ from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES
 from rwbike_control.supervisor import FAULT_FALLEN, SupervisorConfig
 from rwbike_msgs_py import contract
+from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
+from rwbike_plant.sensors import DEFAULT_GYRO_BIAS_RAD_S
 
 # --- what a study runs ---------------------------------------------------------------------
 
@@ -74,8 +76,12 @@ PAPER_TILTS_DEG = (1.0, 2.0, 3.0)
 SENSINGS = ('ideal', 'imu')
 DEFAULT_DURATION_S = reproduction.DURATION_S
 #: Lockstep timing of the plant (the defaults of config/plant.yaml, passed explicitly so the
-#: bag checks below know them): start time, control period, truth rate.
+#: bag checks below know them): start time, minimum hold (the bike is let go, t_0, at
+#: START_TIME_S + MIN_HOLD_S), control period, truth rate.
 START_TIME_S = 1.0
+MIN_HOLD_S = DEFAULT_MIN_HOLD_S
+#: The simulated IMU's gyro bias (the plant's default), for the report.
+PLANT_GYRO_BIAS_RAD_S = DEFAULT_GYRO_BIAS_RAD_S
 CONTROL_PERIOD_S = reproduction.CONTROL_PERIOD_S
 TRUTH_RATE_HZ = 100.0
 VOLTAGE_LIMIT_V = reproduction.VOLTAGE_LIMIT_V
@@ -420,7 +426,8 @@ def node_commands(spec: RunSpec) -> dict[str, list[str]]:
     """The loop's command lines for a run (lockstep, the default params files)."""
     return loop.loop_commands(
         'lockstep', spec.sensing, spec.strategy, spec.tilt_deg, spec.duration_s,
-        plant_params={'start_time_s': START_TIME_S, 'control_period_s': CONTROL_PERIOD_S,
+        plant_params={'start_time_s': START_TIME_S, 'min_hold_s': MIN_HOLD_S,
+                      'control_period_s': CONTROL_PERIOD_S,
                       'truth_rate_hz': TRUTH_RATE_HZ, 'supply_voltage_v': VOLTAGE_LIMIT_V},
         controller_params={'rate_hz': 1.0 / CONTROL_PERIOD_S,
                            'voltage_limit_v': VOLTAGE_LIMIT_V, **STUDY_CONTROLLER_PARAMS})
@@ -497,14 +504,21 @@ def outcome(analysis: dict, max_abs_tilt_rad: float) -> str:
 def check_complete(spec: RunSpec, series) -> None:
     """Raise :class:`RunError` unless the bag holds the whole run.
 
-    The first tilt sample must be stamped at the start time, there must be a sample every
-    truth period up to the end, and a command for every control period from the first on.
+    The first tilt sample (the held bike) must be stamped at the start time, the plant must
+    have let go at the start time + the minimum hold (t_0: the controller was ready by
+    then), and from t_0 on there must be a sample every truth period up to the end and a
+    command for every control period.
     """
-    t0 = START_TIME_S * 1e9
+    start_ns = int(round(START_TIME_S * 1e9))
+    release_ns = int(round((START_TIME_S + MIN_HOLD_S) * 1e9))
     expected_samples = int(round(spec.duration_s * TRUTH_RATE_HZ)) + 1
-    if series.t0_ns != int(round(t0)):
+    if series.first_ns != start_ns:
         raise RunError(f'incomplete recording: the first tilt sample is stamped '
-                        f'{series.t0_ns / 1e9:.3f} s, the run started at {START_TIME_S:g} s')
+                        f'{series.first_ns / 1e9:.3f} s, the run started at {START_TIME_S:g} s')
+    if series.t0_source != 'release' or series.t0_ns != release_ns:
+        raise RunError(f'the plant let go of the bike at {series.t0_ns / 1e9:.3f} s '
+                       f'({series.t0_source}), expected {release_ns / 1e9:g} s: the '
+                       f'controller was not ready by the end of the minimum hold')
     if series.t_tilt_s.size < expected_samples:
         raise RunError(f'incomplete recording: {series.t_tilt_s.size} tilt samples, '
                         f'expected {expected_samples}')
@@ -512,6 +526,32 @@ def check_complete(spec: RunSpec, series) -> None:
         first = f'{series.t_voltage_s[0]:.3f} s' if series.voltage_v.size else '-'
         raise RunError(f'incomplete recording: {series.voltage_v.size} commands (the first '
                         f'at {first}), expected {spec.periods} from 0 s')
+
+
+def filter_calibration(series) -> dict | None:
+    """The IMU filter's last report at or before t_0: its calibration and gyro bias.
+
+    ``{'state', 'gyro_bias_x_rad_s', 't_s'}`` (``t_s`` ≤ 0, from t_0), or None when the bag
+    has no report of the filter before t_0.
+    """
+    before = [e for e in series.diagnostics if e.t_s <= 1e-9 and 'calibration' in e.values]
+    if not before:
+        return None
+    last = before[-1]
+    return {'state': last.values['calibration'], 't_s': last.t_s,
+            'gyro_bias_x_rad_s': float(last.values.get('gyro_bias_x_rad_s', 'nan'))}
+
+
+def check_calibrated(spec: RunSpec, series) -> dict | None:
+    """For an IMU run, the filter's calibration at t_0 (:func:`filter_calibration`);
+    :class:`RunError` unless it was done by then (None for ideal sensing)."""
+    if spec.sensing != 'imu':
+        return None
+    cal = filter_calibration(series)
+    if cal is None or cal['state'] != 'done':
+        raise RunError(f'the IMU filter was not calibrated when the plant let go of the bike '
+                       f'(its last report before t_0: {cal})')
+    return cal
 
 
 #: Counters of the controller's diagnostics that say a tick was computed without its
@@ -567,6 +607,10 @@ class RunResult:
     pids : dict
         The pids of the last attempt's processes (all stopped when the run is over).
     domain_id : int
+    max_abs_tilt_rad : float or None
+        Largest |tilt| from t_0 on (rad).
+    filter_calibration : dict or None
+        IMU runs: the filter's calibration when the plant let go (:func:`filter_calibration`).
     series : object
         The bag's :class:`rwbike_msgs_py.bag.RunSeries` (not saved; for the figures).
     """
@@ -581,6 +625,7 @@ class RunResult:
     pids: dict = field(default_factory=dict)
     domain_id: int = -1
     max_abs_tilt_rad: float | None = None
+    filter_calibration: dict | None = None
     series: object = None
 
     def as_dict(self) -> dict:
@@ -590,6 +635,7 @@ class RunResult:
             'duration_s': self.spec.duration_s, 'status': self.status,
             'outcome': self.outcome, 'bag': self.spec.name if self.status == 'ok' else None,
             'max_abs_tilt_rad': self.max_abs_tilt_rad, 'analysis': self.analysis,
+            'filter_calibration': self.filter_calibration,
             'attempts': self.attempts, 'error': self.error, 'wall_s': self.wall_s,
             'domain_id': self.domain_id, 'pids': self.pids,
         }
@@ -619,6 +665,7 @@ def run_one(spec: RunSpec, settings: StudySettings, domain_id: int,
                     raise RunError(f'the bag cannot be analysed: {exc}') from None
                 check_complete(spec, series)
                 check_clean(series)
+                calibration = check_calibrated(spec, series)
             except RunError as exc:
                 result.error = str(exc)
                 result.attempts.append(str(exc).splitlines()[0])
@@ -627,6 +674,7 @@ def run_one(spec: RunSpec, settings: StudySettings, domain_id: int,
             result.status, result.error, result.series = 'ok', None, series
             result.analysis = analysis
             result.max_abs_tilt_rad = float(abs(series.tilt_rad).max())
+            result.filter_calibration = calibration
             result.outcome = outcome(analysis, result.max_abs_tilt_rad)
             result.attempts.append('')
             break
@@ -1055,14 +1103,17 @@ def table_rows(study: StudyResult, tilt: float) -> tuple[list[str], list[list[st
 def runs_rows(study: StudyResult) -> tuple[list[str], list[list[str]]]:
     """Headers and rows of the table of every run."""
     headers = ['run', 'outcome', 'MAE (rad)', 'max overshoot (rad)', 'settling (s)',
-               'max |tilt| (rad)', 'max |V| (V)', 'at limit (s)', 'faults', 'attempts',
-               'wall (s)']
+               'max |tilt| (rad)', 'max |V| (V)', 'at limit (s)', 'faults', 'filter at t_0',
+               'attempts', 'wall (s)']
     rows = []
     for r in study.runs:
         if r.status != 'ok':
-            rows.append([r.spec.name, 'FAILED'] + ['-'] * 7
+            rows.append([r.spec.name, 'FAILED'] + ['-'] * 8
                         + [str(len(r.attempts)), f'{r.wall_s:.1f}'])
             continue
+        cal = r.filter_calibration
+        filter_text = '-' if cal is None else (
+            f'{cal["state"]}, bias {cal["gyro_bias_x_rad_s"]:.4f} rad/s')
         a = r.analysis
         c, v = a['criteria'], a['voltage'] or {}
         faults = sorted({f['fault'] for f in a['faults']})
@@ -1073,7 +1124,8 @@ def runs_rows(study: StudyResult) -> tuple[list[str], list[list[str]]]:
                      f'{r.max_abs_tilt_rad:.4f}',
                      f'{v["max_abs_v"]:.2f}' if v else '-',
                      f'{v["time_at_limit_s"]:.2f}' if v else '-',
-                     ', '.join(faults) or '-', str(len(r.attempts)), f'{r.wall_s:.1f}'])
+                     ', '.join(faults) or '-', filter_text, str(len(r.attempts)),
+                     f'{r.wall_s:.1f}'])
     return headers, rows
 
 
@@ -1140,8 +1192,21 @@ def report_text(study: StudyResult) -> str:
               'outcome: "settled" within the ±2 % band; "upright" balanced but not inside '
               'the band by the end; "fell" beyond '
               f'{math.degrees(FALL_TILT_RAD):g}° (the supervisor\'s fall limit). MAE over '
-              f'the first {reproduction.MAE_WINDOW_S:g} s. Bags: `<run>/` beside this '
-              'report; `rwbike analyze <run>` recomputes a row.', '']
+              f'the first {reproduction.MAE_WINDOW_S:g} s from t_0, the release of the '
+              'held bike. "filter at t_0": the IMU filter\'s start-up calibration when the '
+              'plant let go (its last report before t_0 in the bag) and the gyro bias it '
+              'learnt on the held bike (the simulated IMU\'s is '
+              f'{PLANT_GYRO_BIAS_RAD_S:g} rad/s). Bags: `<run>/` beside this report; '
+              '`rwbike analyze <run>` recomputes a row.', '']
+    imu_runs = [r for r in study.runs if r.spec.sensing == 'imu' and r.status == 'ok']
+    if imu_runs:
+        calibrated = all((r.filter_calibration or {}).get('state') == 'done'
+                         for r in imu_runs)
+        lines += [('Every IMU run started from a calibrated filter: ' if calibrated else
+                   'NOT every IMU run started from a calibrated filter: ')
+                  + f'{sum((r.filter_calibration or {}).get("state") == "done" for r in imu_runs)}'
+                  f' of {len(imu_runs)} had finished the start-up calibration on the held '
+                  'bike when it was let go.', '']
     if study.figures:
         lines += ['## Figures', '']
         for fig in study.figures:
@@ -1158,8 +1223,11 @@ def report_text(study: StudyResult) -> str:
     command_lines += [' '.join(argv) for argv in commands.values()]
     lines += ['## How the runs were made', '',
               f'- Lockstep: the plant owns time, one command per control period of '
-              f'{CONTROL_PERIOD_S * 1e3:g} ms, from {START_TIME_S:g} s for '
-              f'{example.spec.duration_s:g} s of simulated time; truth sampled at '
+              f'{CONTROL_PERIOD_S * 1e3:g} ms, from {START_TIME_S:g} s; it holds the bike '
+              f'still at its initial tilt for {MIN_HOLD_S:g} s (its minimum hold: the IMU '
+              'filter calibrates meanwhile, the controller answers every period) and lets '
+              f'go at t_0 = {START_TIME_S + MIN_HOLD_S:g} s, the controller being ready; '
+              f'then {example.spec.duration_s:g} s of simulated time; truth sampled at '
               f'{TRUTH_RATE_HZ:g} Hz; ±{VOLTAGE_LIMIT_V:g} V.',
               '- Recorded topics: ' + '; '.join(
                   f'{sensing} sensing: '

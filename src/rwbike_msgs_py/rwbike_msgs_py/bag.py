@@ -56,6 +56,8 @@ from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from rwbike_msgs_py.times import exact_s_to_ns
+
 #: rosbag2 metadata format written by both writers (ROS 2 Jazzy's).
 BAG_VERSION = 9
 #: What the bags claim as their distribution in ``metadata.yaml``.
@@ -972,7 +974,9 @@ class RunTopics:
 
     Topic names may be relative (``'state/true'``, resolved with :func:`resolve_topic`) or
     absolute. ``tilt_joint`` and ``wheel_joint`` are the joint names of the state messages;
-    ``diag_key_strategy`` / ``diag_key_fault`` the keys of the controller's diagnostics.
+    ``diag_key_strategy`` / ``diag_key_fault`` the keys of the controller's diagnostics;
+    ``diag_key_released_at`` the key of the plant's diagnostics that holds when it let go of
+    the held bike (exact decimal seconds; '' or no key: the start is the first sample).
     """
 
     true_state: str
@@ -985,6 +989,7 @@ class RunTopics:
     wheel_joint: str
     diag_key_strategy: str
     diag_key_fault: str
+    diag_key_released_at: str = ''
 
 
 @dataclass(frozen=True)
@@ -1000,7 +1005,13 @@ class DiagnosticEvent:
 
 @dataclass(frozen=True)
 class RunSeries:
-    """A recorded run as arrays, all on one time axis: seconds since the first tilt sample.
+    """A recorded run as arrays, all on one time axis: seconds since the run's start t_0.
+
+    t_0 is when the plant let go of the held bike (its diagnostics' release time, see
+    :class:`RunTopics`), or, in a bag without it (older bags, another plant), the first
+    tilt sample. The tilt, wheel speed and voltage series start at t_0 — the held bike
+    before it is not part of the run's criteria (``held_s`` says how long the bag has it);
+    the diagnostics events are all kept (those before t_0 at negative times).
 
     Stamped messages (``JointState``, ``DiagnosticArray``) are placed at their header
     stamp. Unstamped ones (the ``Float64`` voltage) at the ``/clock`` time current when
@@ -1013,9 +1024,10 @@ class RunSeries:
     tilt_topic : str
         Where the tilt came from (``…/state/true`` or ``…/state/estimate``).
     t0_ns : int
-        Time of the first tilt sample (ns): the origin.
+        The origin (ns): the release, or the first tilt sample.
     t_tilt_s, tilt_rad : numpy.ndarray
-        Tilt θ samples, strictly increasing times (duplicated stamps keep the first).
+        Tilt θ samples from t_0 on, strictly increasing times (duplicated stamps keep the
+        first).
     t_wheel_s, wheel_speed_rad_s : numpy.ndarray
         Wheel speed φ̇ (from the tilt topic, else the encoder topic; empty if neither).
     t_voltage_s, voltage_v : numpy.ndarray
@@ -1024,6 +1036,13 @@ class RunSeries:
         Every status of ``/diagnostics`` in time order.
     duplicate_stamps : int
         Tilt samples dropped because their stamp repeated an earlier one.
+    t0_source : str
+        ``'release'`` (the plant's diagnostics) or ``'first sample'``.
+    first_ns : int
+        Stamp of the first tilt sample in the bag (ns), held or not.
+    held_s : float
+        How much of the held bike the bag has before t_0 (s): ``t0 - first`` (0 without a
+        release).
     """
 
     bag: str
@@ -1037,6 +1056,9 @@ class RunSeries:
     voltage_v: np.ndarray
     diagnostics: tuple
     duplicate_stamps: int = 0
+    t0_source: str = 'first sample'
+    first_ns: int = 0
+    held_s: float = 0.0
 
 
 def _stamp_ns(msg) -> int:
@@ -1153,15 +1175,22 @@ def run_series(path, topics: RunTopics, source: str = 'auto',
     stamps = np.array([s[0] for s in state], dtype=np.int64)
     keep = np.concatenate(([True], np.diff(stamps) > 0)) if stamps.size else np.zeros(0, bool)
     state = [s for s, k in zip(state, keep) if k]
-    t0 = state[0][0]
+    first = state[0][0]
+    release = _release_ns(diag_raw, topics.diag_key_released_at)
+    t0 = first if release is None else release
+    state = [s for s in state if s[0] >= t0]
+    if not state:
+        raise BagError(f'{info.path}: no tilt sample on {tilt_topic!r} at or after the '
+                       f'release of the bike at {release} ns')
 
     def rel(ns) -> np.ndarray:
         return (np.asarray(ns, dtype=np.int64) - t0) / 1e9
 
     speeds = [(s[0], s[2]) for s in state if s[2] is not None]
     if not speeds:
-        speeds = sorted(wheel)
+        speeds = sorted(w for w in wheel if w[0] >= t0)
     volt = sorted(((unstamped(log), v) for log, v in volt_log), key=lambda p: p[0])
+    volt = [p for p in volt if p[0] >= t0]
     events = []
     for stamp, log, msg in diag_raw:
         when = stamp if stamp is not None else unstamped(log)
@@ -1177,7 +1206,25 @@ def run_series(path, topics: RunTopics, source: str = 'auto',
         wheel_speed_rad_s=np.array([s[1] for s in speeds], dtype=float),
         t_voltage_s=rel([p[0] for p in volt]),
         voltage_v=np.array([p[1] for p in volt], dtype=float),
-        diagnostics=tuple(events), duplicate_stamps=int(np.size(keep) - np.count_nonzero(keep)))
+        diagnostics=tuple(events), duplicate_stamps=int(np.size(keep) - np.count_nonzero(keep)),
+        t0_source='first sample' if release is None else 'release', first_ns=int(first),
+        held_s=max(0, t0 - first) / 1e9)
+
+
+def _release_ns(diag_raw, key: str) -> int | None:
+    """The first release time (ns) a status of ``/diagnostics`` reports under ``key``."""
+    if not key:
+        return None
+    found = []
+    for _, _, msg in diag_raw:
+        for status in msg.status:
+            for kv in status.values:
+                if str(kv.key) == key and str(kv.value).strip():
+                    try:
+                        found.append(exact_s_to_ns(str(kv.value)))
+                    except ValueError:
+                        pass   # not a time: not a release
+    return min(found) if found else None
 
 
 # --- summaries of a run's series ---------------------------------------------------------------

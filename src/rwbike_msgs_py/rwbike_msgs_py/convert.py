@@ -19,6 +19,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
 from rwbike_msgs_py.contract import BASE_FRAME, IMU_FRAME, STATE_JOINTS, TILT_JOINT, WHEEL_JOINT
+from rwbike_msgs_py.times import exact_s, exact_s_to_ns  # noqa: F401 (part of this API)
 
 # --- time -----------------------------------------------------------------------------------
 
@@ -41,30 +42,6 @@ def ns_to_stamp(t_ns: int) -> Time:
 def s_to_ns(t_s: float) -> int:
     """Seconds to integer nanoseconds, rounded to the nearest nanosecond."""
     return int(round(t_s * 1e9))
-
-
-def exact_s(t_ns: int) -> str:
-    """A time in ns (≥ 0) as exact decimal seconds, ``'12.000000000'``.
-
-    A float holds an epoch time to about 0.2 µs only; diagnostics values that are compared
-    with stamps (the plant's release time) are written this way.
-    """
-    t_ns = int(t_ns)
-    return f'{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}'
-
-
-def exact_s_to_ns(text: str) -> int:
-    """The inverse of :func:`exact_s`: decimal seconds (up to 9 decimals) to integer ns.
-
-    Raises
-    ------
-    ValueError
-        If ``text`` is not a non-negative decimal number with at most 9 decimals.
-    """
-    sec, _, frac = str(text).strip().partition('.')
-    if not sec.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
-        raise ValueError(f'not a time in decimal seconds (at most 9 decimals): {text!r}')
-    return int(sec) * 1_000_000_000 + int(frac.ljust(9, '0') or 0)
 
 
 class NonFiniteError(ValueError):

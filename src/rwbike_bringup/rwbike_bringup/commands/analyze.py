@@ -2,10 +2,12 @@
 
 Reads the bag directly (no ROS graph): the tilt from ``state/true`` (or ``state/estimate``),
 the wheel speed, the motor voltage commands and ``/diagnostics``
-(:func:`rwbike_msgs_py.bag.run_series`). The tilt criteria are
-:func:`rwbike_control.criteria.evaluate` on the time axis "seconds since the first tilt
-sample"; besides them: the largest ``|V|``, the time at the voltage limit, the strategy
-switches and the faults the controller reported.
+(:func:`rwbike_msgs_py.bag.run_series`). The run starts at t_0, when the plant let go of the
+held bike (the release in its ``/diagnostics``; in a bag without one, the first tilt
+sample): the tilt criteria are :func:`rwbike_control.criteria.evaluate` on the time axis
+"seconds since t_0", the held bike before it is left out; besides them: the largest
+``|V|``, the time at the voltage limit, the strategy switches and the faults the controller
+reported.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ def contract_run_topics() -> bag.RunTopics:
         wheel=contract.WHEEL_TOPIC, voltage=contract.VOLTAGE_TOPIC,
         diagnostics=contract.DIAGNOSTICS_TOPIC, clock=contract.CLOCK_TOPIC,
         tilt_joint=contract.TILT_JOINT, wheel_joint=contract.WHEEL_JOINT,
-        diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT)
+        diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT,
+        diag_key_released_at=contract.DIAG_KEY_RELEASED_AT)
 
 
 def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
@@ -53,7 +56,8 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
     dict
         ``criteria`` (mae_rad, max_overshoot_rad, settling_time_s), ``voltage`` (max_abs_v,
         time_at_limit_s, ... or None without commands), ``strategies``,
-        ``strategy_switches``, ``faults`` and what the series were taken from.
+        ``strategy_switches``, ``faults``, what the series were taken from, and where t_0
+        came from (``t0_source``: 'release' or 'first sample', ``t0_s``, ``held_s``).
 
     Raises
     ------
@@ -80,6 +84,9 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
         'bag': series.bag,
         'tilt_topic': series.tilt_topic,
         'samples': int(series.t_tilt_s.size),
+        't0_source': series.t0_source,
+        't0_s': series.t0_ns / 1e9,
+        'held_s': series.held_s,
         'duration_s': float(series.t_tilt_s[-1]),
         'initial_tilt_rad': float(series.tilt_rad[0]),
         'window_s': float(window_s),
@@ -116,6 +123,10 @@ def format_report(report: dict) -> str:
         ('tilt from', f'{report["tilt_topic"]} ({report["samples"]} samples, '
                       f'{report["duration_s"]:.3f} s, initial {report["initial_tilt_rad"]:.4f} '
                       f'rad)'),
+        ('t_0', (f'the release of the held bike at {report["t0_s"]:.3f} s (held '
+                 f'{report["held_s"]:.3f} s before)' if report['t0_source'] == 'release'
+                 else f'the first tilt sample, {report["t0_s"]:.3f} s (no release in the '
+                      'plant\'s diagnostics)')),
         (f'MAE (first {report["window_s"]:g} s)', f'{c["mae_rad"]:.4f} rad'),
         ('absolute max overshoot', f'{c["max_overshoot_rad"]:.4f} rad'),
         ('settling time (2 %)', _fmt(c['settling_time_s'], '{:.2f} s')),
