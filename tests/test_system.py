@@ -8,7 +8,10 @@ deterministic and as fast as the machine allows; nothing here asserts a wall-clo
 
 A lockstep run starts the plant first and waits until the test's subscription is connected
 to it (the plant waits for the controller, so nothing is lost meanwhile), then starts the
-filter and the controller: the test sees every ``state/true`` sample from ``t_0`` on.
+filter and the controller: the test sees every ``state/true`` sample from the plant's start
+on. The plant holds the bike still for its minimum hold (1.5 s: the filter calibrates, the
+controller answers every period) and lets go at ``t_0 = start + min_hold_s``; times in the
+tests are from ``t_0``.
 """
 
 from __future__ import annotations
@@ -30,10 +33,13 @@ from rwbike_bringup.loop import prepare_loop
 from rwbike_control import closed_loop, criteria
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
 from rwbike_msgs_py import contract, convert
+from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
 pytestmark = pytest.mark.system
 
 START_TIME_S = 1.0            # the plant's default start_time_s (plant.yaml)
+RELEASE_S = START_TIME_S + DEFAULT_MIN_HOLD_S   # t_0: the plant lets go of the held bike
+HELD_PERIODS = int(round(DEFAULT_MIN_HOLD_S / 0.01))
 PERIOD_S = 0.01               # control period of plant.yaml / controller.yaml
 SETTLED_DEG = 0.2             # |tilt| at the end of a run that has settled
 #: How long the test waits (wall clock) for things that normally take a second or two.
@@ -58,8 +64,13 @@ class Run:
 
     @property
     def t_s(self) -> np.ndarray:
-        """Time since the plant's start (s)."""
-        return (self.truth_t_ns - self.truth_t_ns[0]) * 1e-9
+        """Time since t_0, the release of the held bike (s; negative while held)."""
+        return (self.truth_t_ns - convert.s_to_ns(RELEASE_S)) * 1e-9
+
+    @property
+    def free(self) -> np.ndarray:
+        """Which state/true samples are from t_0 on (the run proper)."""
+        return self.t_s >= 0.0
 
     @property
     def tilt_deg(self) -> np.ndarray:
@@ -162,7 +173,7 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
     obs = Observer(probe)
     loop = prepare_loop('lockstep', sensing, strategy, tilt_deg, duration_s,
                         log_dir=tmp_path, **options)
-    end_ns = convert.s_to_ns(START_TIME_S + duration_s)
+    end_ns = convert.s_to_ns(RELEASE_S + duration_s)
 
     def over():
         if during is not None:
@@ -200,11 +211,12 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
               wall_s=obs.truth_wall[-1] - obs.truth_wall[0], logs=logs)
     RUN_TIMES.append((label or f'{strategy}/{sensing}/{tilt_deg:g}deg', run.sim_s, run.wall_s,
                       total_s))
-    # The whole run: a state/true sample and a tick at every period boundary, from t_0 on.
-    periods = int(round(duration_s / PERIOD_S))
+    # The whole run: a state/true sample and a tick at every period boundary, from the
+    # plant's start (the held bike) on.
+    periods = HELD_PERIODS + int(round(duration_s / PERIOD_S))
     grid = convert.s_to_ns(START_TIME_S) + np.arange(periods + 1) * convert.s_to_ns(PERIOD_S)
     truth_hz = options.get('plant_params', {}).get('truth_rate_hz', 1.0 / PERIOD_S)
-    samples = int(round(duration_s * truth_hz))
+    samples = int(round((DEFAULT_MIN_HOLD_S + duration_s) * truth_hz))
     truth_grid = convert.s_to_ns(START_TIME_S) + np.arange(samples + 1) * convert.s_to_ns(
         1.0 / truth_hz)
     for what, seen, grid_ in (('state/true', t_ns, truth_grid),
@@ -218,6 +230,11 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
     assert len(obs.voltages) == len(grid), (len(obs.voltages), len(grid))
     plant = run.plant_diag()
     assert plant['phase'] == 'finished' and int(plant['period']) == periods, plant
+    assert convert.exact_s_to_ns(plant[contract.DIAG_KEY_RELEASED_AT]) == convert.s_to_ns(
+        RELEASE_S), plant
+    # Held until t_0: the bike at its initial state.
+    held = run.truth[~run.free]
+    assert len(held) and np.all(held == held[0]) and held[0][1] == 0.0
     assert int(plant['commands_received']) == periods and plant['commands_rejected'] == '0', \
         plant
     assert plant['commands_ignored'] == '0', plant
@@ -279,6 +296,26 @@ def test_lockstep_loop_settles(tmp_path_factory, ros_node, strategy, sensing, ti
     assert run.controller_diag()[contract.DIAG_KEY_STRATEGY] == strategy
 
 
+def test_lockstep_imu_run_starts_from_a_calibrated_filter(tmp_path_factory, ros_node):
+    # The filter calibrates on the held bike (its first 1 s of samples): meanwhile its
+    # output is not valid, the controller gives 0 V and does not arm; then it arms and
+    # commands (the bike still held) until t_0, where the estimate is the true tilt.
+    run = cached_run(tmp_path_factory, ros_node, 'lqr', 'imu', 2.0, 3.0)
+    volts = np.array(run.voltages)
+    calibration_ticks = 100
+    assert np.all(volts[:calibration_ticks] == 0.0), volts[:calibration_ticks]
+    assert np.all(np.abs(volts[calibration_ticks:HELD_PERIODS + 1]) > 1.0)
+    t_est = np.array([t for t, _ in run.estimates])
+    est = np.array([x for _, x in run.estimates])
+    k0 = int(np.flatnonzero(t_est == convert.s_to_ns(RELEASE_S))[0])
+    assert k0 == HELD_PERIODS
+    x0 = run.truth[run.free][0]
+    assert abs(est[k0][0] - x0[0]) < np.radians(0.1), (est[k0], x0)
+    filt = next(v for k, v in run.diagnostics.items() if 'complementary filter' in k)
+    assert filt['calibration'] == 'done' and filt['calibration_refusals'] == '0', filt
+    assert float(filt['gyro_bias_x_rad_s']) == pytest.approx(0.01, abs=0.002)   # the plant's
+
+
 # --- the ROS loop equals the offline loop ------------------------------------------------------
 
 @pytest.mark.parametrize('strategy', STRATEGIES)
@@ -288,13 +325,15 @@ def test_lockstep_criteria_equal_offline_simulation(tmp_path, ros_node, strategy
     run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 1.0, duration,
                        plant_params={'truth_rate_hz': 1000.0}, label=f'criteria {strategy}')
     offline = closed_loop.simulate(strategy, closed_loop.initial_state(1.0), duration)
-    ros = criteria.evaluate(run.t_s, run.truth[:, 0]).as_dict()
+    t, truth = run.t_s[run.free], run.truth[run.free]
+    ros = criteria.evaluate(t, truth[:, 0]).as_dict()
     ref = offline.criteria().as_dict()
     for key, value in ros.items():
         assert value == pytest.approx(ref[key], rel=0.01), (key, value, ref[key])
-    # The trajectories themselves agree: the same model, RK4 step and zero-order hold.
-    np.testing.assert_allclose(run.t_s, offline.t, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(run.truth, offline.x, rtol=0, atol=1e-6)
+    # The trajectories themselves agree from t_0: the same model, RK4 step and zero-order
+    # hold (the held period before it changes nothing).
+    np.testing.assert_allclose(t, offline.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(truth, offline.x, rtol=0, atol=1e-6)
 
 
 # --- switching while the loop runs --------------------------------------------------------------
@@ -312,7 +351,7 @@ def test_switching_mid_run_is_bumpless(tmp_path, ros_node, before, after):
     switched = []
 
     def during(obs, loop):
-        if switched or obs.t_s() < START_TIME_S + 0.5:
+        if switched or obs.t_s() < RELEASE_S + 0.5:
             return
         # Freeze simulated time (the plant), let every tick so far reach the test, switch
         # through the parameter service, go on: the switch is at the next tick.
@@ -349,7 +388,7 @@ def test_switching_mid_run_is_bumpless(tmp_path, ros_node, before, after):
 # --- push, determinism, speed -------------------------------------------------------------------
 
 PUSH_TORQUE_NM = 4.0   # over push_duration_s = 0.1 s: a kick of about 0.14 rad/s
-PUSH_AT_S = 1.5        # after the plant's start
+PUSH_AT_S = 1.5        # after t_0
 
 
 @pytest.mark.parametrize('strategy', STRATEGIES)
@@ -363,7 +402,7 @@ def test_push_is_recovered(tmp_path, ros_node, strategy):
         # The writer sees the match a moment before the plant's reader does; a sample sent
         # in between is dropped (seen here once in ~30 runs): let both ends match first.
         ros_node.spin_for(0.5)
-        pub.publish(convert.push_msg(PUSH_TORQUE_NM, convert.s_to_ns(START_TIME_S + PUSH_AT_S)))
+        pub.publish(convert.push_msg(PUSH_TORQUE_NM, convert.s_to_ns(RELEASE_S + PUSH_AT_S)))
         ros_node.spin_for(0.2)
 
     run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 0.0, 4.0, plant_ready=push,

@@ -103,8 +103,12 @@ CLOCK_REPUBLISH_S = 0.05
 SETTLE_S = 1.0
 #: At the end of a run, wait at most this long (wall) for subscribers to acknowledge.
 FINAL_LINGER_S = 0.5
-#: In realtime, a longer stall of the process is skipped over rather than integrated.
-MAX_CATCH_UP_S = 0.5
+#: In realtime, a longer stall of this process is skipped over (the state held, the time
+#: counted in skipped_s) rather than integrated: a simulator that could not run for a while
+#: (a loaded machine) must not move the bike open-loop over a stretch nobody could observe
+#: or control. 50 ms (5 control periods) is about the longest stall that a balancing
+#: controller rides out with the command it held.
+MAX_CATCH_UP_S = 0.05
 #: While the bike is held longer than min_hold_s, log what the hold waits for this often (s).
 HOLD_LOG_PERIOD_S = 10.0
 

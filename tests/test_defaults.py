@@ -1,0 +1,198 @@
+"""The nodes' own defaults are a working system: the three executables, started by hand with
+no params file, in any order and seconds apart, balance the bike in realtime.
+
+Exactly what a user types (``ros2 run`` starts these installed executables)::
+
+    sim --ros-args -p mode:=realtime -p initial_tilt_deg:=2.0
+    complementary_filter
+    controller                      (or: controller --ros-args -p sensing:=ideal)
+
+The plant holds the bike until the controller is ready; the outcome is judged from
+``state/true`` (the true state, on the plant's clock): upright and within 0.5° at the end
+of 20 s after the release. No wall-clock time is asserted; the waits are for conditions
+(with generous bounds, so a loaded machine only makes them slower). Also here: a plant
+restarted under a running controller, and a recorder started before the plant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from rwbike_bringup.commands.analyze import analyze_bag
+from rwbike_msgs_py import bag, contract, convert
+from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
+
+pytestmark = pytest.mark.system
+
+#: How the user starts each node: (package, executable, arguments).
+PLANT = ('rwbike_plant', 'sim', ['--ros-args', '-p', 'mode:=realtime',
+                                 '-p', 'initial_tilt_deg:=2.0'])
+FILTER = ('rwbike_imu', 'complementary_filter', [])
+CONTROLLER = {'imu': ('rwbike_control', 'controller', []),
+              'ideal': ('rwbike_control', 'controller', ['--ros-args', '-p', 'sensing:=ideal'])}
+#: Start orders, with GAP_S (wall clock) between two starts.
+ORDERS = {'plant first': ('plant', 'filter', 'controller'),
+          'controller first': ('controller', 'filter', 'plant'),
+          'filter last': ('plant', 'controller', 'filter')}
+GAP_S = 2.0
+BALANCE_S = 20.0            # judged this long after the release (plant clock)
+UPRIGHT_DEG = 0.5
+#: Bounds of the waits (wall clock): how long discovery, start-up and 20 s of realtime may
+#: take on a loaded machine before the test gives up.
+START_WAIT_S = 90.0
+RUN_WAIT_S = BALANCE_S + 60.0
+TILT0 = math.radians(2.0)
+
+
+class Watch:
+    """The test's view of the loop: state/true, the plant's release, controller/ready."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        node = probe.node
+        self.truth: list[tuple[int, np.ndarray]] = []
+        self.releases: list[int] = []        # release times (ns) the plant reported
+        self.held_s: list[float] = []        # how long it held the bike before each
+        self.ready: list[bool] = []
+        deep = contract.STREAM_QOS
+        self._subs = [
+            node.create_subscription(JointState, contract.TRUE_STATE_TOPIC, self._on_truth,
+                                     deep),
+            node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                     self._on_diag, 100),
+            node.create_subscription(Bool, contract.CONTROLLER_READY_TOPIC,
+                                     lambda m: self.ready.append(m.data), contract.READY_QOS),
+        ]
+
+    def _on_truth(self, msg):
+        self.truth.append((convert.stamp_to_ns(msg.header.stamp),
+                           convert.joint_state_to_state(msg)))
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if 'simulated plant' not in status.name:
+                continue
+            values = convert.diagnostic_values(status)
+            released = values.get(contract.DIAG_KEY_RELEASED_AT)
+            if released:
+                t = convert.exact_s_to_ns(released)
+                if t not in self.releases:
+                    self.releases.append(t)
+                    self.held_s.append(float(values['held_s']))
+
+    def latest_ns(self) -> int:
+        return self.truth[-1][0] if self.truth else 0
+
+    def tilt_deg(self, since_ns: int, until_ns: int) -> np.ndarray:
+        return np.degrees([x[0] for t, x in self.truth if since_ns <= t <= until_ns])
+
+    def close(self):
+        for sub in self._subs:
+            self.probe.node.destroy_subscription(sub)
+
+
+def start(processes, which: str, sensing: str = 'imu'):
+    package, exe, args = {'plant': PLANT, 'filter': FILTER,
+                          'controller': CONTROLLER[sensing]}[which]
+    return processes.start(package, exe, *args)
+
+
+def wait_balanced(processes, probe, watch: Watch, release_ns: int) -> np.ndarray:
+    """Spin until state/true covers ``BALANCE_S`` after ``release_ns``; the tilt (deg) of
+    the last second of it."""
+    end_ns = release_ns + convert.s_to_ns(BALANCE_S)
+    probe.spin_until(lambda: watch.latest_ns() >= end_ns, timeout=RUN_WAIT_S,
+                     what=f'{BALANCE_S:g} s of state/true after the release\n'
+                          + processes.dump_logs())
+    return watch.tilt_deg(end_ns - convert.s_to_ns(1.0), end_ns)
+
+
+@pytest.mark.parametrize('order', sorted(ORDERS))
+@pytest.mark.parametrize('sensing', ['imu', 'ideal'])
+def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, sensing, order):
+    watch = Watch(ros_node)
+    procs = []
+    for i, which in enumerate(ORDERS[order]):
+        if i:
+            ros_node.spin_for(GAP_S)
+        procs.append(start(processes, which, sensing))
+    ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
+                        what='the plant letting go of the bike\n' + processes.dump_logs())
+    release = watch.releases[0]
+    held = [x for t, x in watch.truth if t < release]
+    # The held bike: at its initial state until the release (the first samples seen).
+    assert held and all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held)
+    end = wait_balanced(processes, ros_node, watch, release)
+    after = watch.tilt_deg(release, release + convert.s_to_ns(BALANCE_S))
+    assert end.size > 50 and np.abs(end).max() < UPRIGHT_DEG, (
+        f'|tilt| up to {np.abs(end).max():.3f}° at the end of {BALANCE_S:g} s (max '
+        f'{np.abs(after).max():.2f}° after the release)\n{processes.dump_logs()}')
+    assert watch.ready and watch.ready[-1] is True
+    for proc in reversed(procs):
+        assert processes.stop(proc) == 0, processes.dump_logs()
+    assert 'Traceback' not in processes.dump_logs()
+    watch.close()
+
+
+def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processes,
+                                                                         ros_node):
+    watch = Watch(ros_node)
+    start(processes, 'controller')
+    start(processes, 'filter')
+    plant = start(processes, 'plant')
+    ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
+                        what='the first release\n' + processes.dump_logs())
+    first = watch.releases[0]
+    ros_node.spin_until(lambda: watch.latest_ns() >= first + convert.s_to_ns(3.0),
+                        timeout=RUN_WAIT_S, what='3 s balanced')
+    assert processes.stop(plant) == 0
+    # The controller loses its inputs: it stops driving and says it is not ready.
+    ros_node.spin_until(lambda: watch.ready and watch.ready[-1] is False, timeout=RUN_WAIT_S,
+                        what='controller/ready false after the plant went away')
+    seen = len(watch.truth)
+    start(processes, 'plant')
+    ros_node.spin_until(lambda: len(watch.releases) >= 2, timeout=START_WAIT_S,
+                        what='the second plant letting go\n' + processes.dump_logs())
+    second = watch.releases[1]
+    assert second > first and watch.held_s[1] >= DEFAULT_MIN_HOLD_S
+    # Held samples of the new plant that reached the test (discovery of the new process may
+    # take longer than the hold) are the bike at rest at its initial state.
+    restarted = [x for t, x in watch.truth[seen:] if t < second]
+    assert all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in restarted)
+    end = wait_balanced(processes, ros_node, watch, second)
+    assert np.abs(end).max() < UPRIGHT_DEG, processes.dump_logs()
+    watch.close()
+
+
+def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, ros_node,
+                                                                     tmp_path):
+    out = tmp_path / 'run'
+    recorder = processes.start('rwbike_msgs_py', 'record', '-o', str(out), '--all',
+                               '--discovery-interval', '0.2')
+    watch = Watch(ros_node)
+    controller = start(processes, 'controller', 'ideal')
+    ros_node.spin_for(GAP_S)
+    plant = start(processes, 'plant')
+    ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
+                        what='the release\n' + processes.dump_logs())
+    release = watch.releases[0]
+    ros_node.spin_until(lambda: watch.latest_ns() >= release + convert.s_to_ns(3.0),
+                        timeout=RUN_WAIT_S, what='3 s after the release')
+    for proc in (plant, controller, recorder):
+        assert processes.stop(proc) == 0, processes.dump_logs()
+    truth = [m for m in bag.read_messages(out, ['/' + contract.TRUE_STATE_TOPIC], decode=True)]
+    first = truth[0].message
+    # The first sample in the bag is the held bike at its initial state, wheel at rest.
+    assert list(first.position) == [TILT0, 0.0] and list(first.velocity) == [0.0, 0.0]
+    assert convert.stamp_to_ns(first.header.stamp) < release
+    # The release is in the bag, and the analysis starts there.
+    report, series = analyze_bag(out)
+    assert report['t0_source'] == 'release' and series.t0_ns == release
+    assert report["held_s"] > 0.0 and series.tilt_rad[0] == pytest.approx(TILT0, abs=1e-4)
+    watch.close()
