@@ -88,6 +88,9 @@ def test_the_run_starts_at_the_release_of_the_held_bike(tmp_path, capsys, releas
         holding = bag.StatusSpec('plant: simulated plant', 0, 'holding', 'rwbike_sim', {
             contract.DIAG_KEY_RELEASED_AT: ''})
         diagnostics = [(0.0, [holding]), (held, [plant])]
+        if held:   # the controller before t_0: not armed while the filter calibrates
+            diagnostics[1:1] = [(0.0, [_status('none', 'not_ready:imu', 1)]),
+                                (held - 0.5, [_status('lqr')])]
     path = tmp_path / 'held'
     bag.write_trajectory_bag(path, TOPICS, t, x, tc, vc, diagnostics=diagnostics)
     report, series = analyze_bag(path)
@@ -100,8 +103,11 @@ def test_the_run_starts_at_the_release_of_the_held_bike(tmp_path, capsys, releas
     assert report['t0_source'] == ('first sample' if release_s is None else 'release')
     assert report['held_s'] == pytest.approx(held, abs=1e-9)
     assert report['t0_s'] == pytest.approx(1.0 + held)
-    if release_s is not None:   # the diagnostics before t_0 are kept, at negative times
-        assert [e.t_s for e in series.diagnostics] == pytest.approx([-held, 0.0])
+    if release_s:   # the diagnostics before t_0 are kept, at negative times ...
+        assert [e.t_s for e in series.diagnostics] == pytest.approx([-held, -held, -0.5, 0.0])
+        # ... but the run's strategies, switches and faults are those from t_0 on.
+        assert report['strategies'] == ['lqr'] and report['faults'] == []
+        assert report['strategy_switches'] == []
     assert cli.main(['analyze', str(path)]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith('t_0:'))
     assert ('release of the held bike' in line) == (release_s is not None), line

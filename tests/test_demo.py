@@ -34,6 +34,10 @@ CRITERIA = ('mae_rad', 'max_overshoot_rad', 'settling_time_s')
 TOLERANCE = 0.10
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 STUDY_TIMEOUT_S = 240
+#: state/true samples of a 3 s run: the held bike from 1 s (1.5 s, the plant's minimum hold),
+#: then the run from t_0 = 2.5 s, at 100 Hz, both ends included.
+TRUTH_SAMPLES = int(round((study.MIN_HOLD_S + 3.0) * 100)) + 1
+PERIODS = int(round((study.MIN_HOLD_S + 3.0) * 100))
 
 
 @pytest.fixture(scope='module')
@@ -121,18 +125,28 @@ def test_reduced_study_succeeds_and_prints_the_tables(reduced_study):
 def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
     _, folder, results = reduced_study
     counts = _open_with_outside_tools(folder / run)
-    # The whole run is in the bag: 3 s of truth at 100 Hz from t_0, a command per period.
-    assert counts['/state/true'] == 301
-    assert counts['/motor/voltage_cmd'] >= 300
+    # The whole run is in the bag: the held bike from the start, then 3 s of truth at 100 Hz
+    # from t_0, a command per period.
+    assert counts['/state/true'] == TRUTH_SAMPLES
+    assert counts['/motor/voltage_cmd'] >= PERIODS
     if 'ideal' in run:
         assert counts['/imu/data_raw'] > 0 and counts['/wheel/joint_states'] > 0
     else:  # the plant's start condition of IMU runs counts their subscribers: not recorded
         assert not {'/imu/data_raw', '/wheel/joint_states', '/imu/data'} & set(counts)
-    assert counts['/state/estimate'] >= 300
+    assert counts['/state/estimate'] >= PERIODS
     info = bag.bag_info(folder / run)
     assert info.message_count == sum(counts.values())
     entry = next(r for r in results['runs'] if r['name'] == run)
     assert entry['bag'] == run and entry['outcome'] in ('settled', 'upright', 'fell')
+    assert entry['analysis']['t0_source'] == 'release'
+    # An IMU run starts from a calibrated filter: it learnt the bias on the held bike.
+    cal = entry['filter_calibration']
+    if 'imu' in run:
+        assert cal['state'] == 'done' and cal['t_s'] < 0.0
+        assert cal['gyro_bias_x_rad_s'] == pytest.approx(study.PLANT_GYRO_BIAS_RAD_S,
+                                                        abs=0.002)
+    else:
+        assert cal is None
 
 
 @pytest.mark.system
@@ -156,6 +170,8 @@ def test_reduced_study_report_has_the_tables_and_the_figures(reduced_study):
     assert re.search(r'\| lqr \| MAE \(rad\) \| 0\.00170 \| 0\.0016\d \| 0\.001\d\d \|', report)
     for word in ('## Environment', 'rclpy', 'casadi', 'osqp', 'rosbags', 'mcap', 'rmw'):
         assert word in report
+    assert 'Every IMU run started from a calibrated filter: 1 of 1' in report
+    assert re.search(r'\| lqr-imu-1deg \| [^\n]*\| done, bias 0\.0\d{3} rad/s \|', report)
     links = re.findall(r'!\[[^\]]*\]\((figures/[^)]+\.png)\)', report)
     assert len(links) == 4, links  # Fig. 6 and Fig. 10 style, for each sensing
     assert sorted(links) == sorted(f['file'] for f in results['figures'])
@@ -261,13 +277,15 @@ def reference_results():
 @pytest.mark.parametrize('strategy', ['lqr', 'lmpc', 'nmpc'])
 def test_reference_bags_open_with_rosbags_and_mcap(strategy):
     counts = _open_with_outside_tools(REFERENCE / f'{strategy}-ideal-1deg')
-    assert counts['/state/true'] == 301 and counts['/motor/voltage_cmd'] >= 300
+    assert counts['/state/true'] == TRUTH_SAMPLES and counts['/motor/voltage_cmd'] >= PERIODS
 
 
 @pytest.mark.parametrize('strategy', ['lqr', 'lmpc', 'nmpc'])
 def test_reference_bags_agree_with_table_2(reference_results, strategy):
     from rwbike_bringup.commands.analyze import analyze_bag
     report, _ = analyze_bag(REFERENCE / f'{strategy}-ideal-1deg')
+    assert report['t0_source'] == 'release' and report['held_s'] == pytest.approx(
+        study.MIN_HOLD_S)   # measured from the release of the held bike
     for name, paper in zip(CRITERIA, TABLE2[strategy]):
         assert _within(report['criteria'][name], paper), (name, report['criteria'][name])
 

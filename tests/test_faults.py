@@ -42,11 +42,16 @@ from rwbike_control.strategies.lqr import LqrStrategy
 from rwbike_msgs_py import bag, contract, convert
 from rwbike_msgs_py.bag_recover import recover_bag, scan_mcap
 from rwbike_plant import model
+from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
 pytestmark = pytest.mark.system
 
 START_NS = 1_000_000_000      # the plant's default start_time_s (plant.yaml)
 PERIOD_NS = 10_000_000        # control period of plant.yaml / controller.yaml
+#: The plant holds the bike for its minimum hold and lets go at t_0 = RELEASE_NS (lockstep:
+#: the controller is ready by then); tick k (from START_NS) is period k, held ones included.
+HELD_PERIODS = int(round(DEFAULT_MIN_HOLD_S * 1e9)) // PERIOD_NS
+RELEASE_NS = START_NS + HELD_PERIODS * PERIOD_NS
 PERIOD_S = PERIOD_NS * 1e-9
 STALE_TIMEOUT_S = 0.05        # the controller's default stale_timeout_s
 IMU_PERIOD_S = 0.005          # the plant's default imu_rate_hz: 200 Hz
@@ -228,7 +233,7 @@ class LockstepRun:
         return self
 
     def over(self) -> bool:
-        end = START_NS + int(round(self.duration_s * 1e9))
+        end = RELEASE_NS + int(round(self.duration_s * 1e9))
         return self.obs.t_ns() >= end or self.loop.processes['plant'].poll() is not None
 
     def wait_end(self, during=None) -> None:
@@ -268,12 +273,14 @@ def read_bag(path, topics=None) -> list[bag.BagMessage]:
 
 
 def check_clean_run(run: LockstepRun, periods: int) -> None:
-    """One command per period from t_0, every state/true sample, the plant content.
+    """One command per period from the plant's start (the held periods, then ``periods``
+    from t_0), every state/true sample, the plant content.
 
     (The tick at the very end, after the plant's last period, may or may not come: its
     /clock is the plant's last message, sent best effort as it exits.)
     """
     obs = run.obs
+    periods += HELD_PERIODS
     grid = START_NS + np.arange(periods + 1) * PERIOD_NS
     assert np.array_equal([t for t, _ in obs.truth], grid), run.logs()
     assert len(obs.voltages) in (periods, periods + 1), (len(obs.voltages), periods + 1)
@@ -297,7 +304,7 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
                       controller_params={'lockstep_wait_timeout_s': 0.25,
                                          'diagnostics_period_s': 0.5}).start()
     try:
-        ros_node.spin_until(lambda: obs.t_ns() >= START_NS + 2_500_000_000, timeout=WAIT_S,
+        ros_node.spin_until(lambda: obs.t_ns() >= RELEASE_NS + 2_500_000_000, timeout=WAIT_S,
                             what='2.5 s of balancing')
         filt = run.loop.processes['imu_filter']
         os.kill(filt.pid, signal.SIGKILL)
@@ -307,7 +314,12 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FAULT']
         ros_node.spin_until(fault, timeout=WAIT_S, what='the stale fault')
         seen_before_restart = list(obs.imu_stamps)
-        processes.start_cmd(run.loop.commands['imu_filter'], label='imu_filter_restarted')
+        # Restarted under a balancing bike, the filter must not calibrate again: a new
+        # calibration would wait for a bike at rest, and the controller does not act on a
+        # calibrating filter (docs/nodes.md). So, as a user would, without it.
+        processes.start_cmd(run.loop.commands['imu_filter']
+                            + ['-p', 'calibration_duration_s:=0.0'],
+                            label='imu_filter_restarted')
 
         def rearmed():
             k_f = fault()[0]
@@ -318,7 +330,7 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         codes = run.stop()
     assert codes['plant'] == 0 and codes['controller'] == 0, (codes, run.logs())
     assert codes['recorder'] == 0, codes
-    periods = int(round(duration / PERIOD_S))
+    periods = HELD_PERIODS + int(round(duration / PERIOD_S))
     assert len(obs.voltages) >= periods              # every tick answered, also while stale
     k_f, v_f = next((k, v) for k, v in obs.changes() if v['supervisor_state'] == 'FAULT')
     k_r = next(k for k, v in obs.changes() if k > k_f and v['supervisor_state'] == 'ARMED')
@@ -352,8 +364,9 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         obs.voltages
     out = _rwbike('analyze', run.bag_dir, '--json')
     assert out.returncode == 0, out.stderr
-    faults = [(round(f['t_s'] / PERIOD_S), f['fault']) for f in json.loads(out.stdout)['faults']]
-    assert faults == [(k_f, 'stale:imu')], faults
+    faults = [(HELD_PERIODS + round(f['t_s'] / PERIOD_S), f['fault'])
+              for f in json.loads(out.stdout)['faults']]
+    assert faults == [(k_f, 'stale:imu')], faults   # (the analysis counts from t_0)
 
 
 # --- non-finite input ----------------------------------------------------------------------------
@@ -439,7 +452,7 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
     # Every command of the run's bag is finite and within the limit, one per period.
     messages = read_bag(run.bag_dir)
     volts = [m.message.data for m in messages if m.topic == _abs(contract.VOLTAGE_TOPIC)]
-    assert len(volts) in (periods, periods + 1)
+    assert len(volts) in (HELD_PERIODS + periods, HELD_PERIODS + periods + 1)
     assert all(math.isfinite(v) and abs(v) <= LIMIT_V for v in volts)
     assert volts == obs.voltages
     # The bad input was on the wire and is in the bag too (no recorded data lost)...
@@ -495,7 +508,7 @@ def test_mpc_failure_falls_back_to_lqr_latches_and_resumes(tmp_path, processes, 
 
     def during():
         t = obs.t_ns()
-        if not steps and t >= START_NS + 1_000_000_000:
+        if not steps and t >= RELEASE_NS + 1_000_000_000:
             mode, after = fault, None
         elif len(steps) == 1 and len(obs.voltages) >= steps[0][1] + 10:
             mode, after = 'none', None
@@ -551,10 +564,10 @@ def test_mpc_failure_falls_back_to_lqr_latches_and_resumes(tmp_path, processes, 
     out = _rwbike('analyze', run.bag_dir, '--json')
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    switches = [(round(s['t_s'] / PERIOD_S), s['from'], s['to'])
-                for s in report['strategy_switches']]
+    switches = [(HELD_PERIODS + round(s['t_s'] / PERIOD_S), s['from'], s['to'])
+                for s in report['strategy_switches']]   # (the analysis counts from t_0)
     assert switches == [(k_a, strategy, 'lqr'), (k_b + 50, 'lqr', strategy)]
-    faults = [(round(f['t_s'] / PERIOD_S), f['fault']) for f in report['faults']]
+    faults = [(HELD_PERIODS + round(f['t_s'] / PERIOD_S), f['fault']) for f in report['faults']]
     assert faults == [(k_a, f'strategy_failure:{why}'),
                       (k_a + 2, f'strategy_failure:{why},fallback_latched'),
                       (k_a + 3, 'fallback_latched')], faults
@@ -575,8 +588,9 @@ def test_controller_killed_the_plant_watchdog_applies_zero_volts(tmp_path, ros_n
                             timeout=WAIT_S, what='the controller')
         loop.start('plant')
         ros_node.spin_until(lambda: obs.last('plant').get('watchdog_active') == 'False'
+                            and obs.last('plant').get('phase') == 'running'
                             and int(obs.last('plant').get('commands_received', 0)) > 100,
-                            timeout=WAIT_S, what='the loop running')
+                            timeout=WAIT_S, what='the loop running (the bike let go)')
         os.kill(loop.processes['controller'].pid, signal.SIGKILL)
         loop.processes['controller'].wait(timeout=WAIT_S)
         killed_at, reports_at = len(obs.truth), len(obs.plant)
@@ -626,7 +640,7 @@ def test_push_beyond_recovery_is_fallen_at_zero_volts_and_rearms_once_upright(
         ros_node.spin_until(lambda: obs.truth and push_pub.get_subscription_count() >= 1,
                             timeout=WAIT_S, what='the run and the push subscription')
         ros_node.spin_for(0.5)   # the plant's reader matches a moment after the writer does
-        push_pub.publish(convert.push_msg(40.0, START_NS + 500_000_000))   # a hard kick
+        push_pub.publish(convert.push_msg(40.0, RELEASE_NS + 500_000_000))   # a hard kick
 
         def fallen():
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FALLEN']
@@ -735,7 +749,7 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     # when the kill came can be lost.
     what = (killed, report.as_dict())
     assert report.message_count >= killed['flushed'] > 0, what
-    assert killed['at_ns'] < START_NS + int(duration * 1e9), what     # it was mid-run
+    assert killed['at_ns'] < RELEASE_NS + int(duration * 1e9), what     # it was mid-run
     assert all(p.reason == 'truncated' for p in report.lost) and len(report.lost) <= 1, what
     assert len(summary.chunk_indexes) >= 2, what
     # What was kept is, topic by topic, the run from its first message with no gap.

@@ -79,7 +79,12 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
             'time_at_limit_s': bag.time_at_limit(series.t_voltage_s, series.voltage_v,
                                                  voltage_limit_v),
         }
+    # The run's strategies, switches and faults are those from t_0 on (before it the bike
+    # was held: the filter calibrating, the controller not yet armed); the events before
+    # t_0 still set what each status said when the run started.
     events = series.diagnostics
+    at_t0 = {e.name: e for e in events if e.t_s < 0.0}          # each status's last before
+    from_t0 = list(at_t0.values()) + [e for e in events if e.t_s >= 0.0]
     return {
         'bag': series.bag,
         'tilt_topic': series.tilt_topic,
@@ -95,9 +100,11 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
         'wheel_speed_max_abs_rad_s': (float(abs(series.wheel_speed_rad_s).max())
                                       if series.wheel_speed_rad_s.size else None),
         'diagnostics_statuses': len(events),
-        'strategies': bag.strategies_seen(events, topics.diag_key_strategy),
-        'strategy_switches': bag.strategy_switches(events, topics.diag_key_strategy),
-        'faults': bag.fault_events(events, topics.diag_key_fault),
+        'strategies': bag.strategies_seen(from_t0, topics.diag_key_strategy),
+        'strategy_switches': [s for s in bag.strategy_switches(events, topics.diag_key_strategy)
+                              if s['t_s'] >= 0.0],
+        'faults': [f for f in bag.fault_events(events, topics.diag_key_fault)
+                   if f['t_s'] >= 0.0],
         'duplicate_stamps': series.duplicate_stamps,
     }
 
