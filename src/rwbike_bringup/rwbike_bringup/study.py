@@ -1101,22 +1101,23 @@ def table_rows(study: StudyResult, tilt: float) -> tuple[list[str], list[list[st
 
 
 def runs_rows(study: StudyResult) -> tuple[list[str], list[list[str]]]:
-    """Headers and rows of the table of every run."""
+    """Headers and rows of the table of every run (with IMU runs: the filter at t_0)."""
+    imu = any(r.spec.sensing == 'imu' for r in study.runs)
     headers = ['run', 'outcome', 'MAE (rad)', 'max overshoot (rad)', 'settling (s)',
-               'max |tilt| (rad)', 'max |V| (V)', 'at limit (s)', 'faults', 'filter at t_0',
-               'attempts', 'wall (s)']
+               'max |tilt| (rad)', 'max |V| (V)', 'at limit (s)', 'faults',
+               *(['filter at t_0'] if imu else []), 'attempts', 'wall (s)']
     rows = []
     for r in study.runs:
         if r.status != 'ok':
-            rows.append([r.spec.name, 'FAILED'] + ['-'] * 8
+            rows.append([r.spec.name, 'FAILED'] + ['-'] * (len(headers) - 4)
                         + [str(len(r.attempts)), f'{r.wall_s:.1f}'])
             continue
-        cal = r.filter_calibration
-        filter_text = '-' if cal is None else (
-            f'{cal["state"]}, bias {cal["gyro_bias_x_rad_s"]:.4f} rad/s')
         a = r.analysis
         c, v = a['criteria'], a['voltage'] or {}
         faults = sorted({f['fault'] for f in a['faults']})
+        cal = r.filter_calibration
+        filter_text = '-' if cal is None else (
+            f'{cal["state"]}, bias {cal["gyro_bias_x_rad_s"]:.4f} rad/s')
         rows.append([r.spec.name, r.outcome, _num(c['mae_rad'], 'mae_rad'),
                      _num(c['max_overshoot_rad'], 'x'),
                      _num(c['settling_time_s'] if c['settling_time_s'] is not None
@@ -1124,8 +1125,8 @@ def runs_rows(study: StudyResult) -> tuple[list[str], list[list[str]]]:
                      f'{r.max_abs_tilt_rad:.4f}',
                      f'{v["max_abs_v"]:.2f}' if v else '-',
                      f'{v["time_at_limit_s"]:.2f}' if v else '-',
-                     ', '.join(faults) or '-', filter_text, str(len(r.attempts)),
-                     f'{r.wall_s:.1f}'])
+                     ', '.join(faults) or '-', *([filter_text] if imu else []),
+                     str(len(r.attempts)), f'{r.wall_s:.1f}'])
     return headers, rows
 
 
@@ -1193,11 +1194,13 @@ def report_text(study: StudyResult) -> str:
               'the band by the end; "fell" beyond '
               f'{math.degrees(FALL_TILT_RAD):g}° (the supervisor\'s fall limit). MAE over '
               f'the first {reproduction.MAE_WINDOW_S:g} s from t_0, the release of the '
-              'held bike. "filter at t_0": the IMU filter\'s start-up calibration when the '
-              'plant let go (its last report before t_0 in the bag) and the gyro bias it '
-              'learnt on the held bike (the simulated IMU\'s is '
-              f'{PLANT_GYRO_BIAS_RAD_S:g} rad/s). Bags: `<run>/` beside this report; '
-              '`rwbike analyze <run>` recomputes a row.', '']
+              'held bike.'
+              + (' "filter at t_0": the IMU filter\'s start-up calibration when the plant '
+                 'let go (its last report before t_0 in the bag) and the gyro bias it learnt '
+                 f'on the held bike (the simulated IMU\'s is {PLANT_GYRO_BIAS_RAD_S:g} rad/s).'
+                 if any(r.spec.sensing == 'imu' for r in study.runs) else '')
+              + ' Bags: `<run>/` beside this report; `rwbike analyze <run>` recomputes a '
+              'row.', '']
     imu_runs = [r for r in study.runs if r.spec.sensing == 'imu' and r.status == 'ok']
     if imu_runs:
         calibrated = all((r.filter_calibration or {}).get('state') == 'done'
