@@ -27,7 +27,8 @@ one output per accepted input. The algorithm is :mod:`rwbike_imu.complementary`.
   ``calibration_duration_s:=0`` skips the calibration: the first sample is passed straight
   through (roll from its accelerometer). A filter restarted while the robot balances
   calibrates again: its estimates are not valid meanwhile, so the controller stops driving
-  the motor (``not_ready:imu``) until it is done — see ``docs/nodes.md``.
+  the motor (``not_ready:imu``) until it is done; restarted on purpose under a balancing
+  robot it should skip the calibration — see ``docs/nodes.md``.
 - Every setting of :class:`rwbike_imu.complementary.FilterConfig` is a parameter of the same
   name, changeable at run time (validated in the on-set callback, applied from the next
   sample, the filter state kept).

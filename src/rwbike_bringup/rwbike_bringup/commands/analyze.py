@@ -56,8 +56,9 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
     dict
         ``criteria`` (mae_rad, max_overshoot_rad, settling_time_s), ``voltage`` (max_abs_v,
         time_at_limit_s, ... or None without commands), ``strategies``,
-        ``strategy_switches``, ``faults``, what the series were taken from, and where t_0
-        came from (``t0_source``: 'release' or 'first sample', ``t0_s``, ``held_s``).
+        ``strategy_switches``, ``faults`` (from t_0 on: what the controller reported while
+        the bike was held is not the run's), what the series were taken from, and where
+        t_0 came from (``t0_source``: 'release' or 'first sample', ``t0_s``, ``held_s``).
 
     Raises
     ------
