@@ -15,7 +15,7 @@ message, so it does not load the machine it measures. The plant's own figure
 solve times (its ``/diagnostics``) are given beside it.
 
 **Realtime** (:func:`realtime_run`): the plant (``mode:=realtime``, holding the bike until
-the controller is there) and the controller with ``sensing:=ideal`` (the command is then
+the controller is ready) and the controller with ``sensing:=ideal`` (the command is then
 computed from exactly one ``state/true`` sample). The probe receives ``state/true``,
 ``state/estimate`` and ``motor/voltage_cmd`` with their DDS message info: the source stamp
 (the publisher's clock when it wrote the message) and the reception stamp (the probe's,
