@@ -71,10 +71,23 @@ def test_a_repeated_true_keeps_the_command_seen_after_it():
     assert hold.may_release(START + 5 * MS)
 
 
+def test_a_new_subscriber_delays_the_release_until_the_graph_has_settled():
+    # Realtime: an observer that matched late gets settle_s of held samples first.
+    hold = HoldRelease(START, min_hold_s=0.5, settle_s=1.0)
+    hold.on_ready(True, START)
+    hold.on_command()
+    assert hold.may_release(START + 600 * MS)        # nobody new: as without settle_s
+    hold.on_subscriber(START + 700 * MS)             # a recorder discovered the plant late
+    assert not hold.may_release(START + 1600 * MS)
+    assert 'without a new subscriber' in hold.waiting_for(START + 1600 * MS)
+    assert hold.may_release(START + 1700 * MS)
+
+
+@pytest.mark.parametrize('name', ['min_hold_s', 'settle_s'])
 @pytest.mark.parametrize('value', [-1.0, math.nan, math.inf, True, '1'])
-def test_min_hold_must_be_a_finite_number_not_below_zero(value):
-    with pytest.raises(ValueError, match='min_hold_s'):
-        HoldRelease(START, value)
+def test_hold_times_must_be_finite_numbers_not_below_zero(name, value):
+    with pytest.raises(ValueError, match=name):
+        HoldRelease(START, **{name: value})
 
 
 _event = st.one_of(st.tuples(st.just('ready'), st.booleans()),

@@ -9,7 +9,10 @@ controller is ready to act. :class:`HoldRelease` is that rule:
 - a motor command has arrived *after* that True (so the controller is alive and
   commanding now, not a stale latched value of an earlier run), and
 - the bike has been held for at least ``min_hold_s`` (long enough for the filter's start-up
-  calibration, and a fixed release time for a deterministic lockstep run).
+  calibration, and a fixed release time for a deterministic lockstep run), and
+- (realtime: ``settle_s`` > 0) no new subscriber has matched the plant's sensor topics for
+  ``settle_s``: a recorder or viewer started before the plant that discovers it late (DDS
+  discovery takes up to a few seconds here) still gets held samples before the release.
 
 The plant asks :meth:`HoldRelease.may_release` when a command arrives (realtime: at its
 arrival; lockstep: at the start ``t_k`` of the period the command is for, so the release is
@@ -36,19 +39,27 @@ class HoldRelease:
         When the hold began (the plant's first sample), ns.
     min_hold_s : float
         Shortest hold (s), ≥ 0.
+    settle_s : float
+        The release waits until no new subscriber matched for this long (s), ≥ 0; 0: no
+        such wait (lockstep, where the release must not depend on wall-clock events).
 
     Raises
     ------
     ValueError
-        If ``min_hold_s`` is not a finite number ≥ 0.
+        If ``min_hold_s`` or ``settle_s`` is not a finite number ≥ 0.
     """
 
-    def __init__(self, start_ns: int, min_hold_s: float = DEFAULT_MIN_HOLD_S):
-        if isinstance(min_hold_s, bool) or not isinstance(min_hold_s, (int, float)) \
-                or not math.isfinite(min_hold_s) or min_hold_s < 0:
-            raise ValueError(f'min_hold_s must be a finite number >= 0, got {min_hold_s!r}')
+    def __init__(self, start_ns: int, min_hold_s: float = DEFAULT_MIN_HOLD_S,
+                 settle_s: float = 0.0):
+        for name, value in (('min_hold_s', min_hold_s), ('settle_s', settle_s)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0:
+                raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
         self.start_ns = int(start_ns)
         self.min_hold_ns = int(round(min_hold_s * 1e9))
+        self.settle_ns = int(round(settle_s * 1e9))
+        #: When a new subscriber last matched (ns); None if none has.
+        self.last_subscriber_ns: int | None = None
         #: The newest controller/ready value; None before any was received.
         self.ready: bool | None = None
         #: When the newest True arrived (plant clock, ns); None unless ready.
@@ -79,6 +90,14 @@ class HoldRelease:
             self.command_after_ready = False
         self.ready = ready
 
+    def on_subscriber(self, now_ns: int) -> None:
+        """A new subscriber matched one of the plant's sensor topics at ``now_ns``."""
+        self.last_subscriber_ns = int(now_ns)
+
+    def _settled(self, t_ns: int) -> bool:
+        return (self.settle_ns == 0 or self.last_subscriber_ns is None
+                or int(t_ns) >= self.last_subscriber_ns + self.settle_ns)
+
     def on_command(self) -> None:
         """A (finite) motor command arrived."""
         if self.ready:
@@ -87,7 +106,7 @@ class HoldRelease:
     def may_release(self, t_ns: int) -> bool:
         """Whether the bike may be let go at ``t_ns``."""
         return (self.holding and bool(self.ready) and self.command_after_ready
-                and int(t_ns) >= self.earliest_ns)
+                and int(t_ns) >= self.earliest_ns and self._settled(t_ns))
 
     def release(self, t_ns: int) -> None:
         """Let go at ``t_ns`` (ns); later calls change nothing."""
@@ -110,4 +129,7 @@ class HoldRelease:
             return 'a motor command after controller/ready went true'
         if now_ns < self.earliest_ns:
             return f'the minimum hold ({self.min_hold_ns * 1e-9:g} s)'
+        if not self._settled(now_ns):
+            return (f'{self.settle_ns * 1e-9:g} s without a new subscriber (one matched '
+                    'just now: it gets held samples first)')
         return 'the next motor command'

@@ -14,7 +14,9 @@ recorder has the run from its first sample and the IMU filter calibrates its gyr
 and lets go only once the controller is ready to act: it has seen ``controller/ready``
 True (``contract.READY_QOS``, latched, so a controller started long before works the same)
 and a motor command after it, and it has held for at least ``min_hold_s`` (default 1.5 s:
-the filter's 1 s calibration and a margin). The release is logged and reported on
+the filter's 1 s calibration and a margin); in realtime also ``SETTLE_S`` (1 s) without a
+new subscriber on its sensor topics, so a recorder started first that discovers the plant
+late still gets held samples. The release is logged and reported on
 ``/diagnostics`` at that instant, stamped with it (``released_at_s``, exact seconds: the
 bag analysis takes it as t_0). A plant that never sees a ready controller holds the bike
 for ever and says so once a second (``phase: holding``, WARN after ``min_hold_s``).
@@ -74,6 +76,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
@@ -143,7 +146,11 @@ class PlantNode(Node):
             physics_step_s=p['physics_step_s'], voltage_limit_v=p['supply_voltage_v'],
             push_duration_s=p['push_duration_s'])
         hold = p['hold_until_controller']
-        self.hold = HoldRelease(start_ns, p['min_hold_s'])
+        # Realtime: the release also waits until the graph has settled (SETTLE_S without a
+        # new subscriber), so an observer started first still gets held samples; lockstep
+        # must not depend on such wall-clock events (it waits for the graph before t_0).
+        self.hold = HoldRelease(start_ns, p['min_hold_s'],
+                                settle_s=SETTLE_S if self.mode == 'realtime' else 0.0)
         if self.mode == 'lockstep':
             self.lockstep = LockstepPlant(self.core, p['control_period_s'], p['duration_s'],
                                           hold=hold)
@@ -159,9 +166,12 @@ class PlantNode(Node):
         self._wait_for = p['wait_for']
 
         qos = contract.STREAM_QOS
-        self._imu_pub = self.create_publisher(Imu, contract.IMU_RAW_TOPIC, qos)
-        self._wheel_pub = self.create_publisher(JointState, contract.WHEEL_TOPIC, qos)
-        self._truth_pub = self.create_publisher(JointState, contract.TRUE_STATE_TOPIC, qos)
+        self._imu_pub, self._wheel_pub, self._truth_pub = (
+            self.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(
+                matched=self._on_subscriber))
+            for msg_type, topic in ((Imu, contract.IMU_RAW_TOPIC),
+                                    (JointState, contract.WHEEL_TOPIC),
+                                    (JointState, contract.TRUE_STATE_TOPIC)))
         self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
                                                contract.DIAGNOSTICS_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, contract.CLOCK_TOPIC,
@@ -312,6 +322,10 @@ class PlantNode(Node):
             self.hold.on_ready(msg.data, self.core.t_ns)
             self.get_logger().info(f'{contract.CONTROLLER_READY_TOPIC}: '
                                    f'{str(bool(msg.data)).lower()} (holding the bike)')
+
+    def _on_subscriber(self, info) -> None:
+        if info.current_count_change > 0 and self.hold.holding:
+            self.hold.on_subscriber(self.core.t_ns)
 
     def _hold_command(self, t_ns: int) -> None:
         """A finite command arrived while the bike is held: let go at ``t_ns`` if due."""
