@@ -20,11 +20,17 @@ Neither profile has a deadline or the too-slow health check: both judge the wall
 which on a loaded machine fails by chance.
 
 Processes started through the ``processes`` fixture are stopped by the test (by pid)
-whatever the outcome.
+whatever the outcome. After every test, :func:`no_process_left_behind` checks that no
+process of this session's domain that runs one of the workspace's installed executables is
+still alive: one left over would be a stray plant or controller in every later test (a
+second ``/diagnostics`` source, a second ``controller/ready``), so it is killed and the test
+that left it fails, naming it.
 """
 
 import fcntl
 import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -135,6 +141,50 @@ def pytest_configure(config):
 def pytest_report_header(config):
     last = _DOMAIN_ID + DOMAINS_PER_SESSION - 1
     return f'ROS_DOMAIN_ID {_DOMAIN_ID} (ids {_DOMAIN_ID}..{last} locked), LOCALHOST discovery'
+
+
+#: The workspace's installed executables live under this directory.
+INSTALL_DIR = Path(__file__).resolve().parents[1] / 'install'
+#: How long a process stopped at the end of a test may take to be gone (s).
+EXIT_GRACE_S = 10.0
+
+
+def _session_processes() -> dict[int, str]:
+    """Processes (pid: command line) of this session's domain running an installed executable."""
+    found = {}
+    mark = f'ROS_DOMAIN_ID={_DOMAIN_ID}'.encode()
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes()
+            environ = (entry / 'environ').read_bytes()
+        except OSError:
+            continue
+        if str(INSTALL_DIR).encode() in cmdline and mark in environ.split(b'\0'):
+            found[int(entry.name)] = cmdline.replace(b'\0', b' ').decode(errors='replace')
+    return found
+
+
+@pytest.fixture(autouse=True)
+def no_process_left_behind():
+    """Fail the test that leaves a process of the workspace running (and kill it)."""
+    before = set(_session_processes())
+    yield
+    deadline = time.monotonic() + EXIT_GRACE_S
+    left = {}
+    while True:
+        left = {pid: cmd for pid, cmd in _session_processes().items() if pid not in before}
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    assert not left, ('the test left processes running (killed now): '
+                      + '; '.join(f'{pid}: {cmd[:200]}' for pid, cmd in left.items()))
 
 
 @pytest.fixture

@@ -127,7 +127,10 @@ def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, s
     release = watch.releases[0]
     held = [x for t, x in watch.truth if t < release]
     # The held bike: at its initial state until the release (the first samples seen).
-    assert held and all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held)
+    assert held and all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held), (
+        f'{len(held)} held samples before the release at {release} ns (releases seen: '
+        f'{watch.releases}); first state/true samples: {watch.truth[:2]}\n'
+        + processes.dump_logs())
     end = wait_balanced(processes, ros_node, watch, release)
     after = watch.tilt_deg(release, release + convert.s_to_ns(BALANCE_S))
     assert end.size > 50 and np.abs(end).max() < UPRIGHT_DEG, (
