@@ -25,7 +25,7 @@ MS = 1_000_000  # ns
 #: Per smoke-tested section: for each of its tables (in order), the columns that must hold
 #: a finite number > 0 in every row, and the columns that must hold an integer >= 0.
 FIGURES = {
-    'core': [(('ticks', 'median_us', 'p99_us', 'max_us', 'median_x_matvec'),
+    'core': [(('ticks', 'median_us', 'p99_us', 'max_us', 'median_x_lqr'),
               ('failures',))],
     'bags': [(('value',), ()),
              (('rate_hz', 'published', 'recorded', 'publish_rate_hz'), ('dropped',))],
@@ -63,7 +63,16 @@ def test_text_output_names_what_was_measured():
     done = run_bench('--only', 'core', '--quick', '--strategy', 'lqr')
     assert done.returncode == 0, done.stderr[-3000:]
     assert '== core: one control computation' in done.stdout
-    assert 'lqr.compute' in done.stdout and 'perf_counter' in done.stdout
+    assert '\nlqr ' in done.stdout and 'perf_counter' in done.stdout
+
+
+def test_core_rows_can_be_chosen_and_lqr_is_always_there():
+    done = run_bench('--only', 'core', '--ticks', '5', '--strategy', 'nmpc', '--solver', 'rti',
+                     '--solver', 'sqp', '--horizon', '3', '--json')
+    assert done.returncode == 0, done.stderr[-3000:]
+    (core,) = json.loads(done.stdout)['sections']
+    items = [r['item'] for r in core['rows'] if not r['item'].startswith('reference:')]
+    assert items == ['lqr', 'nmpc/sqp N=3', 'nmpc/rti N=3']
 
 
 @pytest.mark.parametrize('args,match', [
@@ -71,6 +80,8 @@ def test_text_output_names_what_was_measured():
     (('--only', ','), 'needs section names separated by commas'),
     (('--lockstep-duration-s', 'nan'), "must be a number of seconds from 0.5 to 600, got 'nan'"),
     (('--realtime-duration-s', '0.1'), "must be a number of seconds from 0.5 to 600, got '0.1'"),
+    (('--solver', 'qpoases'), "argument --solver: invalid choice: 'qpoases'"),
+    (('--horizon', '0'), "argument --horizon: must be an integer >= 1, got '0'"),
 ])
 def test_bad_options_are_refused_with_a_reason(args, match):
     done = run_bench(*args)

@@ -135,12 +135,14 @@ def test_simulate_says_when_the_bike_falls(rwbike):
     assert info['criteria']['settling_time_s'] is None  # not settled: null in strict JSON
 
 
-def test_simulate_solver_option_reaches_nmpc(rwbike):
-    sqp = run_json(rwbike, 'simulate', '--strategy', 'nmpc', '--duration', '0.3')
-    ipopt = run_json(rwbike, 'simulate', '--strategy', 'nmpc', '--duration', '0.3',
-                     '--solver', 'ipopt')
-    assert ipopt['solver'] == 'ipopt' and sqp['solver'] is None
-    assert ipopt['max_abs_voltage_v'] == pytest.approx(sqp['max_abs_voltage_v'], rel=1e-3)
+@pytest.mark.parametrize('strategy, solver', [('nmpc', 'ipopt'), ('lmpc', 'osqp')])
+def test_simulate_solver_option_reaches_the_mpc(rwbike, strategy, solver):
+    default = run_json(rwbike, 'simulate', '--strategy', strategy, '--duration', '0.3')
+    chosen = run_json(rwbike, 'simulate', '--strategy', strategy, '--duration', '0.3',
+                      '--solver', solver)
+    assert chosen['solver'] == solver and default['solver'] is None
+    assert chosen['max_abs_voltage_v'] == pytest.approx(default['max_abs_voltage_v'],
+                                                        rel=1e-3)
 
 
 def test_simulate_csv_is_written_and_not_overwritten(rwbike, tmp_path):
@@ -197,6 +199,19 @@ def test_paper_required_rows_are_within_ten_percent(paper):
     assert paper['required_ok'] is True
 
 
+@pytest.mark.parametrize('option, solver', [('--nmpc-solver', s) for s in
+                                            ('sqp', 'rti', 'rti_c', 'ipopt')]
+                         + [('--lmpc-solver', s) for s in ('osqp', 'daqp')])
+def test_paper_is_reproduced_by_every_solver(rwbike, option, solver):
+    strategy = 'nmpc' if option == '--nmpc-solver' else 'lmpc'
+    result = run_json(rwbike, 'paper', '--strategy', strategy, option, solver)
+    assert result['settings']['strategy_options'] == {strategy: {'solver': solver}}
+    required = [r for r in result['rows'] if r['required']]
+    assert len(required) == 4 and result['required_ok'] is True
+    for row in required:
+        assert abs(row['difference_pct']) <= 10, row
+
+
 def test_paper_runs_match_rows_and_respect_the_limit(paper):
     for r in paper['runs']:
         assert r['max_abs_voltage_v'] <= 12.0
@@ -232,6 +247,9 @@ def test_paper_runs_match_rows_and_respect_the_limit(paper):
     (['simulate', '--tilt-deg', '95'], '95'),
     (['simulate', '--strategy', 'lqr', '--solver', 'ipopt'], 'ipopt'),
     (['simulate', '--strategy', 'nmpc', '--solver', 'snopt'], 'snopt'),
+    (['simulate', '--strategy', 'lmpc', '--solver', 'ipopt'], "unknown LMPC solver 'ipopt'"),
+    (['paper', '--nmpc-solver', 'sqpmethod'], 'sqpmethod'),
+    (['paper', '--lmpc-solver', 'gurobi'], 'gurobi'),
     (['simulate', '--csv', '/nonexistent-dir/run.csv'], '/nonexistent-dir'),
     (['paper', '--mae-window-s', '-1'], '-1'),
     (['paper', '--strategy', 'mpc'], 'mpc'),
@@ -247,15 +265,27 @@ def test_bad_input_is_one_clear_line(rwbike, argv, bad):
 
 # --- make bench ---------------------------------------------------------------------------
 
-def test_bench_core_section_lists_every_strategy_and_the_references():
+#: The solvers of each MPC, as the core bench names its rows.
+SOLVER_ITEMS = {'lmpc': ('osqp', 'daqp'), 'nmpc': ('sqp', 'rti', 'rti_c', 'ipopt')}
+
+
+def test_bench_core_section_lists_every_variant_and_the_references():
     proc = subprocess.run([sys.executable, '-m', 'rwbike_bringup.bench', '--only', 'core',
                            '--ticks', '20', '--json'],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     (core,) = [s for s in strict_json(proc.stdout)['sections'] if s['name'] == 'core']
-    items = [r['item'] for r in core['rows']]
-    assert [i for i in items if i.endswith('.compute')] == [f'{s}.compute' for s in STRATEGIES]
-    assert any('mat-vec' in i for i in items)
-    for row in core['rows']:
+    rows = {r['item']: r for r in core['rows']}
+    expected = ['lqr'] + [f'{s}/{solver} N={n}' for s, solvers in SOLVER_ITEMS.items()
+                          for solver in solvers for n in (5, 20, 50)]
+    assert [i for i in rows if not i.startswith('reference:')] == expected
+    assert any('mat-vec' in i for i in rows)
+    for item, row in rows.items():
         assert row['ticks'] == 20 and row['failures'] == 0
         assert 0 < row['median_us'] <= row['p99_us'] <= row['max_us']
+        if not item.startswith('reference:'):
+            assert row['median_x_lqr'] > 0
+            # Accuracy, not speed: every solver's first input is that of the converged
+            # problem to 1e-3 V on the same states.
+            assert 0 <= row['max_diff_v'] <= 1e-3, row
+    assert rows['lqr']['median_x_lqr'] == 1.0

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from rwbike_control.closed_loop import Trajectory, initial_state, simulate
-from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies import (
+    LMPC_SOLVERS,
+    NMPC_SOLVERS,
+    STRATEGIES,
+    StrategyConfig,
+    make_strategy,
+)
 from rwbike_plant.model import integrate, preset
 
 # Table 2 (initial tilt 1°) and Table 3 (3°): MAE (rad), max overshoot (rad), settling (s).
@@ -17,26 +23,53 @@ TABLE2 = {'lqr': (0.0017, 0.0043, 1.42), 'lmpc': (0.0017, 0.0043, 1.42),
 TABLE3_OVERSHOOT = {'lqr': 0.0205, 'lmpc': 0.0205, 'nmpc': 0.0202}
 
 
+#: Every strategy with every solver it has: (strategy, solver or None).
+VARIANTS = ([('lqr', None)] + [('lmpc', s) for s in LMPC_SOLVERS]
+            + [('nmpc', s) for s in NMPC_SOLVERS])
+
+
 @functools.cache
-def run(name: str, tilt_deg: float, preset_name: str = 'paper') -> Trajectory:
-    strategy = make_strategy(name, StrategyConfig(preset=preset_name))
+def run(name: str, tilt_deg: float, preset_name: str = 'paper',
+        solver: str | None = None) -> Trajectory:
+    options = {} if solver is None else {'solver': solver}
+    strategy = make_strategy(name, StrategyConfig(preset=preset_name), **options)
     return simulate(strategy, initial_state(tilt_deg))
 
 
-@pytest.mark.parametrize('name', STRATEGIES)
-def test_table2_at_one_degree(name):
-    c = run(name, 1.0).criteria()
+@pytest.mark.parametrize('name, solver', VARIANTS)
+def test_table2_at_one_degree(name, solver):
+    traj = run(name, 1.0, solver=solver)
+    c = traj.criteria()
     mae, overshoot, settling = TABLE2[name]
     assert c.mae_rad == pytest.approx(mae, rel=0.10)
     assert c.max_overshoot_rad == pytest.approx(overshoot, rel=0.10)
     assert c.settling_time_s == pytest.approx(settling, rel=0.10)
+    assert traj.success.all()
 
 
-@pytest.mark.parametrize('name', STRATEGIES)
-def test_table3_overshoot_at_three_degrees(name):
-    c = run(name, 3.0).criteria()
+@pytest.mark.parametrize('name, solver', VARIANTS)
+def test_table3_overshoot_at_three_degrees(name, solver):
+    traj = run(name, 3.0, solver=solver)
+    c = traj.criteria()
     assert c.max_overshoot_rad == pytest.approx(TABLE3_OVERSHOOT[name], rel=0.10)
     assert math.isfinite(c.settling_time_s), 'the bike must recover from 3°'
+    assert traj.success.all()
+
+
+@pytest.mark.parametrize('tilt_deg', [1.0, 3.0])
+@pytest.mark.parametrize('solver', ['rti', 'rti_c'])
+def test_real_time_iteration_follows_the_converged_sqp(solver, tilt_deg):
+    """One Gauss–Newton iteration per tick commands what SQP iterated to convergence does,
+    to well within the 1e-3 V the solver choice allows, through the saturated start."""
+    rti, sqp = run('nmpc', tilt_deg, solver=solver), run('nmpc', tilt_deg, solver='sqp')
+    assert np.max(np.abs(rti.v_control - sqp.v_control)) < 1e-5
+    np.testing.assert_allclose(rti.x, sqp.x, atol=1e-7)
+
+
+@pytest.mark.parametrize('tilt_deg', [1.0, 3.0])
+def test_lmpc_solvers_agree_in_the_loop(tilt_deg):
+    daqp, osqp = run('lmpc', tilt_deg, solver='daqp'), run('lmpc', tilt_deg, solver='osqp')
+    assert np.max(np.abs(daqp.v_control - osqp.v_control)) < 1e-6
 
 
 @pytest.mark.parametrize('name, tolerance', [('lmpc', 0.01), ('nmpc', 0.05)])

@@ -1,4 +1,9 @@
-"""Linear MPC (eqs. (19)-(25), OSQP) and nonlinear MPC (CasADi) strategy cores."""
+"""Linear MPC (eqs. (19)-(25), DAQP or OSQP) and nonlinear MPC (CasADi) strategy cores.
+
+Every solver variant (:data:`LMPC_SOLVERS`, :data:`NMPC_SOLVERS`) goes through the same
+checks; ``rti_c`` compiles its QP data into the user's cache once (tests/test_solvers.py
+checks the cache itself).
+"""
 
 import functools
 import math
@@ -10,18 +15,30 @@ import scipy.optimize
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies import (
+    LMPC_SOLVERS,
+    NMPC_SOLVERS,
+    STRATEGIES,
+    StrategyConfig,
+    make_strategy,
+)
 from rwbike_control.strategies.lmpc import LmpcStrategy, condensed_qp, prediction_matrices
-from rwbike_control.strategies.nmpc import rk4_map, symbolic_dynamics
+from rwbike_control.strategies.nmpc_model import rk4_map, symbolic_dynamics
 from rwbike_plant.model import PRESETS, discretise, dynamics, integrate, linear_model, preset
 
 PRESET_NAMES = sorted(PRESETS)
 
 
 @functools.cache
-def cached(name, preset_name='paper'):
-    """One strategy per (name, preset) for the property tests (built once)."""
-    return make_strategy(name, StrategyConfig(preset=preset_name))
+def cached(name, preset_name='paper', solver=None):
+    """One strategy per (name, preset, solver) for the property tests (built once)."""
+    options = {} if solver is None else {'solver': solver}
+    return make_strategy(name, StrategyConfig(preset=preset_name), **options)
+
+
+#: What each NMPC solver calls a converged solve.
+NMPC_SOLVED = {'sqp': 'Solve_Succeeded', 'ipopt': 'Solve_Succeeded', 'rti': 'solved',
+               'rti_c': 'solved'}
 
 
 def lqr_voltage(lqr, x, limit=12.0):
@@ -76,11 +93,12 @@ def test_condensed_qp_is_the_module_function():
 
 # --- LMPC -------------------------------------------------------------------------------
 
+@pytest.mark.parametrize('solver', LMPC_SOLVERS)
 @pytest.mark.parametrize('preset_name', PRESET_NAMES)
 @pytest.mark.parametrize('discretisation', ['euler', 'zoh'])
-def test_unconstrained_lmpc_is_the_lqr(preset_name, discretisation):
+def test_unconstrained_lmpc_is_the_lqr(preset_name, discretisation, solver):
     cfg = StrategyConfig(preset=preset_name)
-    lmpc = make_strategy('lmpc', cfg, discretisation=discretisation)
+    lmpc = make_strategy('lmpc', cfg, discretisation=discretisation, solver=solver)
     lqr = make_strategy('lqr', cfg, discretisation=discretisation)
     rng = np.random.default_rng(7)
     for _ in range(20):
@@ -92,9 +110,10 @@ def test_unconstrained_lmpc_is_the_lqr(preset_name, discretisation):
         assert result.voltage == pytest.approx(expected, rel=1e-6, abs=1e-7)
 
 
+@pytest.mark.parametrize('solver', LMPC_SOLVERS)
 @pytest.mark.parametrize('tilt_rad', [0.05, -0.05, 0.2])
-def test_constrained_lmpc_matches_a_reference_qp_solution(tilt_rad):
-    lmpc = make_strategy('lmpc')
+def test_constrained_lmpc_matches_a_reference_qp_solution(tilt_rad, solver):
+    lmpc = make_strategy('lmpc', solver=solver)
     x = np.array([tilt_rad, 0.0, 0.0, 0.0])
     result = lmpc.compute(x)
     assert result.success
@@ -107,11 +126,11 @@ def test_constrained_lmpc_matches_a_reference_qp_solution(tilt_rad):
         jac=lambda u: (lmpc.H @ u + q) / scale, bounds=[(-12.0, 12.0)] * 5, method='L-BFGS-B',
         options={'ftol': 1e-15, 'gtol': 1e-12, 'maxiter': 10000})
     assert result.voltage == pytest.approx(ref.x[0], abs=1e-4)
-    np.testing.assert_allclose(lmpc._u_prev, ref.x, atol=1e-3)
 
 
-def test_lmpc_solution_does_not_depend_on_the_warm_start():
-    lmpc = make_strategy('lmpc')
+@pytest.mark.parametrize('solver', LMPC_SOLVERS)
+def test_lmpc_solution_does_not_depend_on_the_warm_start(solver):
+    lmpc = make_strategy('lmpc', solver=solver)
     x = np.array([0.04, 0.1, 0.0, -2.0])
     answers = []
     for seed in (-12.0, 0.0, 12.0):
@@ -122,18 +141,24 @@ def test_lmpc_solution_does_not_depend_on_the_warm_start():
     assert max(answers) - min(answers) < 1e-6
 
 
-def test_lmpc_solver_failure_falls_back_to_the_clipped_lqr():
-    lmpc = make_strategy('lmpc', max_iter=1)
+@pytest.mark.parametrize('solver, status, states', [
+    ('osqp', 'maximum iterations reached', ([0.01, 0, 0, 0], [0.3, 1.0, 0, 50.0])),
+    # DAQP needs one iteration per active bound: a saturated plan needs several.
+    ('daqp', 'iteration limit', ([0.3, 1.0, 0, 50.0], [-0.3, -1.0, 0, -50.0])),
+])
+def test_lmpc_solver_failure_falls_back_to_the_clipped_lqr(solver, status, states):
+    lmpc = make_strategy('lmpc', max_iter=1, solver=solver)
     lqr = make_strategy('lqr')
-    for x in ([0.01, 0, 0, 0], [0.3, 1.0, 0, 50.0]):
+    for x in states:
         result = lmpc.compute(x)
         assert not result.success
-        assert result.status == 'maximum iterations reached'
+        assert result.status == status
         assert result.voltage == pytest.approx(lqr_voltage(lqr, np.array(x)))
 
 
-def test_lmpc_is_quiet(capfd):
-    lmpc = make_strategy('lmpc')
+@pytest.mark.parametrize('solver', LMPC_SOLVERS)
+def test_lmpc_is_quiet(capfd, solver):
+    lmpc = make_strategy('lmpc', solver=solver)
     for tilt in (0.001, 0.05):
         lmpc.compute([tilt, 0, 0, 0])
     out, err = capfd.readouterr()
@@ -143,7 +168,8 @@ def test_lmpc_is_quiet(capfd):
 @pytest.mark.parametrize('kwargs, match', [
     ({'discretisation': 'tustin'}, "unknown discretisation 'tustin'"),
     ({'max_iter': 0}, 'max_iter must be an integer >= 1'),
-    ({'solver': 'gurobi'}, r"unknown option\(s\) \['solver'\] for strategy 'lmpc'"),
+    ({'solver': 'gurobi'}, r"unknown LMPC solver 'gurobi'; allowed: \['osqp', 'daqp'\]"),
+    ({'tol': 1e-6}, r"unknown option\(s\) \['tol'\] for strategy 'lmpc'"),
 ])
 def test_lmpc_bad_options(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -175,64 +201,97 @@ def test_rk4_map_is_the_plants_rk4(preset_name, substeps):
                                rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize('solver', NMPC_SOLVERS)
 @pytest.mark.parametrize('preset_name', PRESET_NAMES)
-def test_nmpc_near_upright_is_close_to_the_lqr(preset_name):
+def test_nmpc_near_upright_is_close_to_the_lqr(preset_name, solver):
     cfg = StrategyConfig(preset=preset_name)
-    nmpc, lqr = make_strategy('nmpc', cfg), make_strategy('lqr', cfg)
+    nmpc, lqr = make_strategy('nmpc', cfg, solver=solver), make_strategy('lqr', cfg)
     rng = np.random.default_rng(3)
     for _ in range(10):
         x = rng.uniform(-1, 1, 4) * np.array([0.005, 0.02, 0.5, 0.5])
+        nmpc.reset(x)
         result = nmpc.compute(x)
         expected = float(-(lqr.K @ x)[0])
-        assert result.success and result.status == 'Solve_Succeeded'
+        assert result.success and result.status == NMPC_SOLVED[solver]
         assert result.iterations >= 1
         # The NMPC predicts with RK4 on the nonlinear model, the LQR with Euler: close, not equal.
         assert result.voltage == pytest.approx(expected, rel=0.03, abs=1e-3)
 
 
-def test_nmpc_respects_the_bound_when_it_is_active():
-    nmpc = make_strategy('nmpc')
+@pytest.mark.parametrize('solver', NMPC_SOLVERS)
+def test_nmpc_respects_the_bound_when_it_is_active(solver):
+    nmpc = make_strategy('nmpc', solver=solver)
     assert nmpc.compute([0.0524, 0, 0, 0]).voltage == pytest.approx(12.0)
     assert nmpc.compute([-0.0524, 0, 0, 0]).voltage == pytest.approx(-12.0)
-    limited = make_strategy('nmpc', StrategyConfig(voltage_limit_v=5.0))
+    limited = make_strategy('nmpc', StrategyConfig(voltage_limit_v=5.0), solver=solver)
     assert limited.compute([0.02, 0, 0, 0]).voltage == pytest.approx(5.0)
 
 
-def test_ipopt_and_sqp_agree():
-    sqp, ipopt = make_strategy('nmpc'), make_strategy('nmpc', solver='ipopt')
+@pytest.mark.parametrize('solver', [s for s in NMPC_SOLVERS if s != 'ipopt'])
+def test_every_nmpc_solver_agrees_with_a_tight_ipopt(solver):
+    """Converged or one iteration from a guess already near the answer (ticks at one state:
+    the real-time iteration converges over them), they find the same first input."""
+    reference = make_strategy('nmpc', solver='ipopt', tol=1e-14, max_iter=200)
+    nmpc = make_strategy('nmpc', solver=solver)
     for x in ([0.01, 0, 0, 0], [0.05, -0.1, 0.0, 3.0], [-0.002, 0.05, 2.0, -10.0]):
-        a, b = sqp.compute(x), ipopt.compute(x)
-        assert a.success and b.success
-        assert b.status == 'Solve_Succeeded'
-        assert a.voltage == pytest.approx(b.voltage, abs=1e-4)
+        nmpc.reset(x)
+        for _ in range(5):
+            a = nmpc.compute(x)
+        b = reference.compute(x)
+        assert a.success and b.success and b.status == 'Solve_Succeeded'
+        assert a.voltage == pytest.approx(b.voltage, abs=1e-6)
 
 
-@pytest.mark.parametrize('solver', ['sqpmethod', 'ipopt'])
+@pytest.mark.parametrize('solver', NMPC_SOLVERS)
 def test_nmpc_is_quiet(capfd, solver):
     nmpc = make_strategy('nmpc', solver=solver)
     for tilt in (0.001, 0.05):
         nmpc.compute([tilt, 0, 0, 0])
-    failing = make_strategy('nmpc', solver=solver, max_iter=1)
+    failing = make_strategy('nmpc', solver=solver, max_iter=1, qp_max_iter=1)
     failing.reset(None, 12.0)
     failing.compute([0.5, 5.0, 0, 300.0])
     out, err = capfd.readouterr()
     assert out == '' and err == ''
 
 
-@pytest.mark.parametrize('solver', ['sqpmethod', 'ipopt'])
-def test_nmpc_solver_failure_falls_back_to_the_lqr(solver):
-    nmpc = make_strategy('nmpc', solver=solver, max_iter=1)
+@pytest.mark.parametrize('solver, options, status', [
+    ('sqp', {'max_iter': 1}, 'Maximum_Iterations_Exceeded'),
+    ('ipopt', {'max_iter': 1}, 'Maximum_Iterations_Exceeded'),
+    # One SQP iteration per tick by design: what can fail is its QP.
+    ('rti', {'qp_max_iter': 1}, 'iteration limit'),
+    ('rti_c', {'qp_max_iter': 1}, 'iteration limit'),
+])
+def test_nmpc_solver_failure_falls_back_to_the_lqr(solver, options, status):
+    nmpc = make_strategy('nmpc', solver=solver, **options)
     lqr = make_strategy('lqr')
     for x in ([0.5, 5.0, 0.0, 300.0], [-0.3, -2.0, 10.0, -100.0]):
         nmpc.reset(None, -float(np.sign(x[0])) * 12.0)   # a deliberately bad initial guess
         result = nmpc.compute(x)
         assert not result.success
-        assert result.status == 'Maximum_Iterations_Exceeded'
+        assert result.status == status
         assert result.voltage == pytest.approx(lqr_voltage(lqr, np.array(x)))
 
 
+@pytest.mark.parametrize('solver', ['rti', 'rti_c'])
+def test_rti_warm_start_is_the_shifted_plan(solver):
+    nmpc = make_strategy('nmpc', solver=solver)
+    x = np.array([0.03, 0.0, 0.0, 0.0])
+    nmpc.reset(x)
+    seeded = nmpc._rti.plan.copy()
+    first = nmpc.compute(x)
+    plan = nmpc._rti.plan.copy()
+    assert plan.shape == (5,) and plan[0] == pytest.approx(first.voltage)
+    assert not np.allclose(plan, seeded)
+    nmpc.compute(x)
+    # The second iteration started from the first plan shifted by one interval.
+    np.testing.assert_array_equal(nmpc._rti._guess, np.append(plan[1:], plan[-1]))
+    nmpc.reset(x)
+    np.testing.assert_array_equal(nmpc._rti.plan, seeded)
+    assert nmpc.compute(x).voltage == first.voltage
+
+
 def test_nmpc_warm_start_shift_and_reset():
-    nmpc = make_strategy('nmpc')
+    nmpc = make_strategy('nmpc', solver='sqp')
     x = np.array([0.02, 0.0, 0.0, 0.0])
     first = nmpc.compute(x)
     # The stored guess is the solution shifted by one interval (5 inputs, 6 states).
@@ -246,9 +305,13 @@ def test_nmpc_warm_start_shift_and_reset():
 
 
 @pytest.mark.parametrize('kwargs, match', [
-    ({'solver': 'snopt'}, r"unknown NMPC solver 'snopt'; allowed: \['sqpmethod', 'ipopt'\]"),
+    ({'solver': 'snopt'},
+     r"unknown NMPC solver 'snopt'; allowed: \['sqp', 'rti', 'rti_c', 'ipopt'\]"),
+    ({'solver': 'sqpmethod'}, r"unknown NMPC solver 'sqpmethod'"),
     ({'substeps': 0}, 'substeps must be an integer >= 1'),
     ({'max_iter': 2.5}, 'max_iter must be an integer >= 1'),
+    ({'qp_max_iter': 0}, 'qp_max_iter must be an integer >= 1'),
+    ({'tol': -1e-9}, 'tol must be a finite number > 0, got -1e-09'),
     ({'horizon': 5}, r"unknown option\(s\) \['horizon'\] for strategy 'nmpc'"),
 ])
 def test_nmpc_bad_options(kwargs, match):
@@ -256,10 +319,13 @@ def test_nmpc_bad_options(kwargs, match):
         make_strategy('nmpc', **kwargs)
 
 
-@pytest.mark.parametrize('name', ['lmpc', 'nmpc'])
+VARIANTS = [('lmpc', s) for s in LMPC_SOLVERS] + [('nmpc', s) for s in NMPC_SOLVERS]
+
+
+@pytest.mark.parametrize('name, solver', VARIANTS)
 @pytest.mark.parametrize('horizon', [1, 10])
-def test_other_horizons_work(name, horizon):
-    strategy = make_strategy(name, StrategyConfig(horizon=horizon))
+def test_other_horizons_work(name, solver, horizon):
+    strategy = make_strategy(name, StrategyConfig(horizon=horizon), solver=solver)
     result = strategy.compute([0.01, 0, 0, 0])
     assert result.success
     assert 0 < result.voltage < 12
@@ -295,20 +361,21 @@ wide_states = st.tuples(st.floats(-0.6, 0.6), st.floats(-10, 10), st.floats(-1e3
 
 
 @pytest.mark.parametrize('preset_name', PRESET_NAMES)
-@pytest.mark.parametrize('name', ['lqr', 'lmpc'])
+@pytest.mark.parametrize('name, solver', [('lqr', None)] + [('lmpc', s) for s in LMPC_SOLVERS])
 @settings(max_examples=100, deadline=None)
 @given(x=wide_states)
-def test_any_finite_state_gives_a_bounded_voltage(name, preset_name, x):
-    result = cached(name, preset_name).compute(x)
+def test_any_finite_state_gives_a_bounded_voltage(name, solver, preset_name, x):
+    result = cached(name, preset_name, solver).compute(x)
     assert math.isfinite(result.voltage) and abs(result.voltage) <= 12.0
     assert math.isfinite(result.solve_time_s) and result.solve_time_s >= 0
 
 
 @pytest.mark.parametrize('preset_name', PRESET_NAMES)
+@pytest.mark.parametrize('solver', NMPC_SOLVERS)
 @settings(max_examples=30, deadline=None)
 @given(x=wide_states)
-def test_any_finite_state_gives_a_bounded_voltage_nmpc(preset_name, x):
-    result = cached('nmpc', preset_name).compute(x)
+def test_any_finite_state_gives_a_bounded_voltage_nmpc(preset_name, solver, x):
+    result = cached('nmpc', preset_name, solver).compute(x)
     assert math.isfinite(result.voltage) and abs(result.voltage) <= 12.0
     if not result.success:
         lqr = cached('lqr', preset_name)

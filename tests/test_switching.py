@@ -11,7 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies import (
+    DEFAULT_LMPC_SOLVER,
+    DEFAULT_NMPC_SOLVER,
+    STRATEGIES,
+    StrategyConfig,
+    make_strategy,
+)
 from rwbike_control.switching import (
     StrategySettings,
     StrategySwitcher,
@@ -34,6 +40,8 @@ def test_settings_give_the_strategy_config_and_options():
     assert (config.horizon, config.voltage_limit_v, config.q_diag) == (8, 6.0,
                                                                        (1000.0, 0.0, 0.001, 0.0))
     assert s.options('nmpc') == {'solver': 'ipopt'} and s.options('lqr') == {}
+    assert s.options('lmpc') == {'solver': DEFAULT_LMPC_SOLVER}
+    assert StrategySettings().options('nmpc') == {'solver': DEFAULT_NMPC_SOLVER}
     assert s.with_changes({'q_diag': [1, 2, 3, 4], 'strategy': 'nmpc'}).q_diag == (1.0, 2.0,
                                                                                   3.0, 4.0)
 
@@ -43,7 +51,9 @@ def test_settings_give_the_strategy_config_and_options():
     ({'horizon': 51}, 'horizon .* got 51'),
     ({'voltage_limit_v': 0.0}, r'voltage_limit_v must be in \(0, 24\] V, got 0.0'),
     ({'voltage_limit_v': 25.0}, 'got 25.0'),
-    ({'nmpc_solver': 'qpoases'}, "unknown nmpc_solver 'qpoases'; allowed: \\['sqp', 'ipopt'\\]"),
+    ({'nmpc_solver': 'qpoases'},
+     "unknown nmpc_solver 'qpoases'; allowed: \\['sqp', 'rti', 'rti_c', 'ipopt'\\]"),
+    ({'lmpc_solver': 'qpoases'}, "unknown lmpc_solver 'qpoases'; allowed: \\['osqp', 'daqp'\\]"),
     ({'preset': 'mars'}, "unknown preset 'mars'"),
     ({'q_diag': (1.0, -1.0, 0.0, 0.0)}, 'q_diag must be 4 finite numbers >= 0'),
     ({'r': 0.0}, 'r must be'),
@@ -138,6 +148,45 @@ def test_a_failed_build_keeps_the_old_set_up_and_says_why():
     assert switcher.at_tick(X, 0.0) is old
     assert 'no stabilising solution' in switcher.build_error and 'horizon=9' in \
         switcher.build_error
+    switcher.close()
+
+
+def test_compiled_solver_without_a_compiler_is_refused_by_validation(monkeypatch):
+    monkeypatch.setenv('CC', '/nonexistent/bin/cc')
+    with pytest.raises(ValueError, match=r"nmpc_solver 'rti_c' is not available: rti_c needs "
+                                         r"a C compiler: no C compiler: '/nonexistent/bin/cc' "
+                                         r"not found \(from CC="):
+        StrategySettings(nmpc_solver='rti_c').validate()
+    # The other solvers need no compiler.
+    StrategySettings(nmpc_solver='rti').validate()
+
+
+def test_a_compiler_that_fails_keeps_the_old_set_up_and_says_why(monkeypatch, tmp_path):
+    # ``false`` is found (validation cannot tell) but fails: the build is refused with its
+    # reason and the running generation stays.
+    monkeypatch.setenv('RWBIKE_CACHE_DIR', str(tmp_path))
+    monkeypatch.setenv('CC', 'false')
+    switcher = StrategySwitcher('nmpc', StrategySettings())
+    old = switcher.active
+    settings = StrategySettings(nmpc_solver='rti_c').validate()
+    switcher.request_settings(settings)
+    assert switcher.wait_idle(60.0)
+    assert switcher.at_tick(X, 0.0) is old and switcher.settings.nmpc_solver == 'rti'
+    assert "nmpc_solver='rti_c'" in switcher.build_error
+    assert 'the C compiler failed (exit status 1)' in switcher.build_error
+    assert old.compute(X).success
+    switcher.close()
+
+
+@pytest.mark.parametrize('field, value', [('lmpc_solver', 'osqp'), ('nmpc_solver', 'sqp')])
+def test_a_solver_change_is_a_rebuild(field, value):
+    switcher = StrategySwitcher('lmpc' if field == 'lmpc_solver' else 'nmpc',
+                                StrategySettings())
+    old = switcher.active
+    switcher.request_settings(StrategySettings().with_changes({field: value}))
+    assert switcher.wait_idle(60.0) and not switcher.build_error
+    new = switcher.at_tick(X, 0.0)
+    assert new is not old and new.solver_name == value and switcher.rebuilds == 1
     switcher.close()
 
 

@@ -3,8 +3,8 @@
 ``python -m rwbike_bringup.bench [--only core,ros,bags] [--quick] [--json]``
 
 The figures are a list of *sections* (:data:`SECTIONS`); each is a function that takes the
-parsed options and returns a :class:`Section` (a titled table) or a list of them. This
-module has the core section; the ROS loop and bag benchmarks
+parsed options and returns a :class:`Section` (a titled table) or a list of them. The core
+section's figures come from :mod:`rwbike_bringup.bench_core`; the ROS loop and bag benchmarks
 (:mod:`rwbike_bringup.bench_ros`) add theirs as entries of the list, naming the function
 as ``'module:function'`` so that it is imported only when it runs (rclpy stays out of the
 core section)::
@@ -30,11 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rwbike_bringup import bench_core
 from rwbike_bringup.bench_ros import BenchError
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control import closed_loop
-from rwbike_control.strategies import STRATEGIES, Strategy, StrategyConfig, make_strategy
-from rwbike_plant.model import linear_model, preset
+from rwbike_control.strategies import NMPC_SOLVERS, SOLVERS, STRATEGIES
 
 
 @dataclass
@@ -107,104 +106,18 @@ class BenchSection:
         return [result] if isinstance(result, Section) else list(result)
 
 
-# --- timing helpers ----------------------------------------------------------------------
-
-def percentile_stats(samples_s) -> dict:
-    """Median, p99 and max of time samples (s), as microseconds."""
-    arr = np.asarray(samples_s, dtype=float)
-    return {
-        'median_us': float(np.median(arr) * 1e6),
-        'p99_us': float(np.percentile(arr, 99) * 1e6),
-        'max_us': float(np.max(arr) * 1e6),
-    }
-
-
-def time_calls(func: Callable[[], object], count: int) -> np.ndarray:
-    """Time ``count`` calls of ``func`` one by one with a ``perf_counter`` pair each (s)."""
-    samples = np.empty(count)
-    clock = time.perf_counter
-    for i in range(count):
-        start = clock()
-        func()
-        samples[i] = clock() - start
-    return samples
-
-
-class TimedStrategy(Strategy):
-    """Wraps a strategy and records the wall time of each ``compute`` call.
-
-    Only ``compute`` is timed (a ``perf_counter`` pair around it); the closed loop and the
-    plant integration around it are not.
-    """
-
-    def __init__(self, inner: Strategy):
-        super().__init__(inner.config)
-        self.inner = inner
-        self.name = inner.name
-        self.samples_s: list[float] = []
-        self.failures = 0
-
-    def compute(self, state):
-        start = time.perf_counter()
-        result = self.inner.compute(state)
-        self.samples_s.append(time.perf_counter() - start)
-        if not result.success:
-            self.failures += 1
-        return result
-
-    def reset(self, state=None, last_voltage: float = 0.0) -> None:
-        self.inner.reset(state, last_voltage)
-
-
 # --- the core section --------------------------------------------------------------------
 
-def _references(count: int) -> list[dict]:
-    """Plain operations timed like the strategies, as the yardstick of this run."""
-    A, _ = linear_model(preset('paper'))
-    x = np.array([0.05, 0.0, 0.0, 0.0])
-    rows = []
-    # The empty call is the floor of every figure (a perf_counter pair and a Python call).
-    for name, func in (('empty Python call', lambda: None),
-                       ('numpy 4x4 mat-vec', lambda: A @ x)):
-        samples = time_calls(func, count)
-        rows.append({'item': f'reference: {name}', 'ticks': count, **percentile_stats(samples),
-                     'failures': 0})
-    return rows
-
-
 def core_section(options: argparse.Namespace) -> Section:
-    """Time ``strategy.compute`` in the offline closed loop, per strategy.
-
-    Each strategy runs ``options.ticks`` control ticks (100 Hz) of
-    :func:`rwbike_control.closed_loop.simulate` from ``options.tilt_deg`` on the nonlinear
-    plant with the paper's settings; only ``compute`` is timed.
-    """
+    """One control computation per strategy, solver and horizon (:mod:`.bench_core`)."""
     ticks = options.ticks or (QUICK_TICKS if options.quick else DEFAULT_TICKS)
-    config = StrategyConfig(preset='paper')
-    rows = _references(ticks)
-    matvec = next(r for r in rows if 'mat-vec' in r['item'])['median_us']
-    for name in options.strategy or STRATEGIES:
-        timed = TimedStrategy(make_strategy(name, config))
-        duration_s = ticks * config.dt_s
-        closed_loop.simulate(timed, closed_loop.initial_state(options.tilt_deg),
-                             duration_s=duration_s, params=config.params,
-                             control_period_s=config.dt_s, physics_step_s=0.001,
-                             voltage_limit_v=config.voltage_limit_v)
-        stats = percentile_stats(timed.samples_s)
-        rows.append({'item': f'{name}.compute', 'ticks': len(timed.samples_s), **stats,
-                     'failures': timed.failures})
-    for row in rows:
-        row['median_x_matvec'] = row['median_us'] / matvec if matvec > 0 else math.inf
-    notes = [
-        f'closed loop from {options.tilt_deg:g} deg, {ticks} ticks at 100 Hz, nonlinear '
-        f'plant (RK4 1 ms), +-12 V; only strategy.compute is timed (a perf_counter pair).',
-        'median_x_matvec: the median divided by that of one numpy 4x4 mat-vec timed the '
-        'same way in this run.',
-    ]
-    return Section(name='core', title='core: one control computation (offline closed loop)',
-                   columns=['item', 'ticks', 'median_us', 'p99_us', 'max_us',
-                            'median_x_matvec', 'failures'],
-                   rows=rows, notes=notes)
+    rows, notes = bench_core.core_rows(ticks, tilt_deg=options.tilt_deg,
+                                       horizons=options.horizon or bench_core.HORIZONS,
+                                       strategies=options.strategy or STRATEGIES,
+                                       solvers=options.solver)
+    return Section(name='core', title=f'core: one control computation per strategy, solver '
+                   f'and horizon (states of the {options.tilt_deg:g} deg closed loop)',
+                   columns=list(bench_core.COLUMNS), rows=rows, notes=notes)
 
 
 #: Control ticks per strategy of the core section (``--ticks``), and with ``--quick``.
@@ -288,6 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help='initial tilt of the core closed loop, deg (default: %(default)s)')
     parser.add_argument('--strategy', action='append', choices=STRATEGIES, default=None,
                         help='only this strategy in the core section (repeatable)')
+    parser.add_argument('--solver', action='append', default=None,
+                        choices=sorted({s for names in SOLVERS.values() for s in names}),
+                        help='only this MPC solver in the core section (repeatable; '
+                             f'NMPC: {", ".join(NMPC_SOLVERS)}; LMPC: '
+                             f'{", ".join(SOLVERS["lmpc"])})')
+    parser.add_argument('--horizon', action='append', type=_positive_int, default=None,
+                        help='only this MPC horizon N in the core section (repeatable; '
+                             f'default: {", ".join(map(str, bench_core.HORIZONS))})')
     parser.add_argument('--json', action='store_true', help='print strict JSON')
     return parser
 

@@ -5,8 +5,10 @@ for one set of :class:`StrategySettings`. Switching ``strategy`` picks another i
 the same generation at the next tick; the incoming strategy is ``reset`` from the measured
 state and the last command, so it starts from where the loop is (bumpless; the MPCs seed
 their warm start from it). Changing a setting that needs a new set-up (weights, horizon,
-preset, voltage limit, NMPC solver) builds a new generation on a worker thread; the tick
-that finds it finished swaps it in, so a control tick never waits for a build.
+preset, voltage limit, LMPC or NMPC solver) builds a new generation on a worker thread; the
+tick that finds it finished swaps it in, so a control tick never waits for a build. A
+build that fails (e.g. the compiled NMPC without a C compiler) leaves the generation in use
+as it was and says why in :attr:`StrategySwitcher.build_error`.
 """
 
 from __future__ import annotations
@@ -17,12 +19,19 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
-from .strategies import STRATEGIES, Strategy, StrategyConfig, make_strategy
+from .strategies import (
+    DEFAULT_LMPC_SOLVER,
+    DEFAULT_NMPC_SOLVER,
+    SOLVERS,
+    STRATEGIES,
+    Strategy,
+    StrategyConfig,
+    make_strategy,
+    solver_problem,
+)
 from .strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
 from .strategies.lqr import LqrStrategy
 
-#: Values of the ``nmpc_solver`` parameter and the CasADi solver each one selects.
-NMPC_SOLVERS = {'sqp': 'sqpmethod', 'ipopt': 'ipopt'}
 #: Allowed prediction horizons (inclusive).
 HORIZON_RANGE = (1, 50)
 #: Largest allowed voltage limit (V): twice the paper's 12 V motor supply.
@@ -54,8 +63,10 @@ class StrategySettings:
         Control period δ (s), > 0.
     voltage_limit_v : float
         Input bound (V), in (0, :data:`MAX_VOLTAGE_LIMIT_V`].
+    lmpc_solver : str
+        One of :data:`rwbike_control.strategies.LMPC_SOLVERS`.
     nmpc_solver : str
-        One of :data:`NMPC_SOLVERS` ('sqp' or 'ipopt').
+        One of :data:`rwbike_control.strategies.NMPC_SOLVERS`.
     """
 
     preset: str = 'paper'
@@ -64,7 +75,8 @@ class StrategySettings:
     horizon: int = PAPER_HORIZON
     dt_s: float = PAPER_DT_S
     voltage_limit_v: float = PAPER_VOLTAGE_LIMIT_V
-    nmpc_solver: str = 'sqp'
+    lmpc_solver: str = DEFAULT_LMPC_SOLVER
+    nmpc_solver: str = DEFAULT_NMPC_SOLVER
 
     def config(self) -> StrategyConfig:
         """The :class:`StrategyConfig` of these settings (validates them).
@@ -74,9 +86,10 @@ class StrategySettings:
         ValueError
             Naming the first setting that is not allowed.
         """
-        if self.nmpc_solver not in NMPC_SOLVERS:
-            raise ValueError(f'unknown nmpc_solver {self.nmpc_solver!r}; allowed: '
-                             f'{list(NMPC_SOLVERS)}')
+        for strategy, names in SOLVERS.items():
+            solver = getattr(self, f'{strategy}_solver')
+            if solver not in names:
+                raise ValueError(f'unknown {strategy}_solver {solver!r}; allowed: {list(names)}')
         lo, hi = HORIZON_RANGE
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
                 or not lo <= self.horizon <= hi:
@@ -91,21 +104,31 @@ class StrategySettings:
 
     def options(self, name: str) -> dict:
         """Strategy-specific options of :func:`make_strategy` for strategy ``name``."""
-        return {'solver': NMPC_SOLVERS[self.nmpc_solver]} if name == 'nmpc' else {}
+        return {'solver': getattr(self, f'{name}_solver')} if name in SOLVERS else {}
 
     def validate(self) -> StrategySettings:
         """Check that a strategy can be designed with these settings; return them.
 
         Cheap and free of side effects (an on-set parameter callback may call it): builds
-        the config and the LQR design, whose Riccati equation every strategy solves.
+        the config and the LQR design, whose Riccati equation every strategy solves, and
+        asks whether the chosen solvers can be set up here as far as that is cheaply known
+        (a compiled solver needs a C compiler; whether its build succeeds shows only when
+        it is built, :attr:`StrategySwitcher.build_error`).
 
         Raises
         ------
         ValueError
-            A setting out of its range, an unknown preset or solver, or weights for which
-            the Riccati equation has no stabilising solution.
+            A setting out of its range, an unknown preset or solver, a solver that cannot
+            be set up on this machine, or weights for which the Riccati equation has no
+            stabilising solution.
         """
-        LqrStrategy(self.config())
+        config = self.config()
+        for strategy in SOLVERS:
+            solver = getattr(self, f'{strategy}_solver')
+            problem = solver_problem(solver)
+            if problem:
+                raise ValueError(f'{strategy}_solver {solver!r} is not available: {problem}')
+        LqrStrategy(config)
         return self
 
     def with_changes(self, changes: Mapping[str, object]) -> StrategySettings:

@@ -69,10 +69,6 @@ def q_diag(text: str) -> tuple[float, float, float, float]:
     return values
 
 
-#: ``--solver``/``--nmpc-solver`` names -> the NLP solver names of ``NmpcStrategy``.
-NMPC_SOLVERS = {'sqp': 'sqpmethod', 'ipopt': 'ipopt'}
-
-
 def add_preset(parser: argparse.ArgumentParser) -> None:
     """``--preset paper|table1`` (default ``paper``)."""
     parser.add_argument('--preset', default='paper', choices=sorted(PRESETS),

@@ -13,7 +13,13 @@ import sys
 from rwbike_bringup import reproduction
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control.strategies import STRATEGIES
+from rwbike_control.strategies import (
+    DEFAULT_LMPC_SOLVER,
+    DEFAULT_NMPC_SOLVER,
+    LMPC_SOLVERS,
+    NMPC_SOLVERS,
+    STRATEGIES,
+)
 from rwbike_plant.model import DISCRETISATIONS, PRESETS
 
 
@@ -57,7 +63,9 @@ def run_paper(args) -> reproduction.Reproduction:
     strategies = tuple(args.strategy) if args.strategy else STRATEGIES
     options: dict[str, dict] = {'lqr': {}, 'lmpc': {}, 'nmpc': {}}
     if args.nmpc_solver:
-        options['nmpc']['solver'] = _args.NMPC_SOLVERS[args.nmpc_solver]
+        options['nmpc']['solver'] = args.nmpc_solver
+    if args.lmpc_solver:
+        options['lmpc']['solver'] = args.lmpc_solver
     if args.continuous_lqr:
         options['lqr']['continuous'] = True
     if args.discretisation != 'euler':
@@ -107,8 +115,12 @@ def add_arguments(parser) -> None:
                         help='only this strategy (repeatable; default: all three)')
     parser.add_argument('--horizon', type=_args.horizon, default=None,
                         help='MPC prediction horizon N (default: the paper\'s 5)')
-    parser.add_argument('--nmpc-solver', choices=sorted(_args.NMPC_SOLVERS), default=None,
-                        help='NMPC solver (default: the strategy\'s, SQP)')
+    parser.add_argument('--nmpc-solver', choices=NMPC_SOLVERS, default=None,
+                        help='NMPC solver: rti (one Gauss-Newton SQP iteration per tick), '
+                             'rti_c (the same compiled to C; needs a C compiler), sqp '
+                             f'(converged), ipopt (default: {DEFAULT_NMPC_SOLVER})')
+    parser.add_argument('--lmpc-solver', choices=LMPC_SOLVERS, default=None,
+                        help=f'LMPC QP solver (default: {DEFAULT_LMPC_SOLVER})')
     parser.add_argument('--plant-preset', choices=sorted(PRESETS), default=None,
                         help='preset of the simulated plant (default: the same as --preset)')
     parser.add_argument('--mae-window-s', type=_args.positive_float,

@@ -17,7 +17,15 @@ from rwbike_bringup.commands import _args
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control import closed_loop
-from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies import (
+    LMPC_SOLVERS,
+    NMPC_SOLVERS,
+    SOLVERS,
+    STRATEGIES,
+    StrategyConfig,
+    check_solver,
+    make_strategy,
+)
 from rwbike_control.strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
 
 #: Longest run the command accepts (s): a guard against typing 3000 for 3.
@@ -49,8 +57,9 @@ def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: st
         Model preset, for the design and the plant.
     horizon : int
         MPC horizon N (ignored by LQR).
-    solver : {'sqp', 'ipopt'} or None
-        NMPC solver (SQP with qrqp, or IPOPT); ``None`` is the strategy's default (SQP).
+    solver : str or None
+        The MPC's solver (:data:`rwbike_control.strategies.SOLVERS`); ``None`` is the
+        strategy's default.
 
     Returns
     -------
@@ -58,7 +67,7 @@ def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: st
     """
     config = StrategyConfig(preset=preset, horizon=horizon, dt_s=PAPER_DT_S,
                             voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
-    options = {} if solver is None else {'solver': _args.NMPC_SOLVERS[solver]}
+    options = {} if solver is None else {'solver': solver}
     controller = make_strategy(strategy, config, **options)
     return closed_loop.simulate(
         controller, closed_loop.initial_state(tilt_deg), duration_s=duration_s,
@@ -101,9 +110,11 @@ def _check_csv_target(path: str, force: bool) -> None:
 
 def run(args) -> int:
     """Run the simulation described by the parsed arguments and print its summary."""
-    if args.solver is not None and args.strategy != 'nmpc':
-        raise ValueError(f'--solver {args.solver} applies to --strategy nmpc only, '
-                         f'not to {args.strategy!r}')
+    if args.solver is not None:
+        if args.strategy not in SOLVERS:
+            raise ValueError(f'--solver {args.solver} applies to --strategy '
+                             f'{" or ".join(SOLVERS)} only, not to {args.strategy!r}')
+        check_solver(args.strategy, args.solver)
     if args.csv is not None:
         _check_csv_target(args.csv, args.force)
     trajectory = run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
@@ -154,8 +165,10 @@ def register(subparsers) -> None:
     _args.add_preset(parser)
     parser.add_argument('--horizon', type=_args.horizon, default=PAPER_HORIZON,
                         help='MPC prediction horizon N (default: %(default)s)')
-    parser.add_argument('--solver', choices=sorted(_args.NMPC_SOLVERS), default=None,
-                        help='NMPC solver (nmpc only; default: the strategy\'s, SQP)')
+    parser.add_argument('--solver', choices=sorted(set(LMPC_SOLVERS) | set(NMPC_SOLVERS)),
+                        default=None,
+                        help=f'the MPC\'s solver: lmpc {", ".join(LMPC_SOLVERS)}; nmpc '
+                             f'{", ".join(NMPC_SOLVERS)} (default: the strategy\'s)')
     parser.add_argument('--csv', metavar='FILE', default=None,
                         help='write the trajectory (1 ms samples) to FILE')
     parser.add_argument('--force', action='store_true',

@@ -1,7 +1,9 @@
 """Control strategies (LQR, linear MPC, nonlinear MPC) behind one interface and a factory.
 
-``make_strategy('lqr' | 'lmpc' | 'nmpc', config, **options)`` builds one. The MPC modules
-are imported only when asked for (CasADi takes a while to import).
+``make_strategy('lqr' | 'lmpc' | 'nmpc', config, **options)`` builds one; the MPCs take a
+``solver`` option whose choices are :data:`LMPC_SOLVERS` and :data:`NMPC_SOLVERS`
+(:mod:`.solvers`, the one place they are defined). The MPC modules are imported only when
+asked for (CasADi takes a while to import).
 """
 
 from __future__ import annotations
@@ -10,6 +12,16 @@ import importlib
 import inspect
 
 from .base import ControlResult, Strategy, StrategyConfig
+from .solvers import (
+    COMPILED_SOLVERS,
+    DEFAULT_LMPC_SOLVER,
+    DEFAULT_NMPC_SOLVER,
+    LMPC_SOLVERS,
+    NMPC_SOLVERS,
+    SOLVERS,
+    check_solver,
+    solver_problem,
+)
 
 #: Names accepted by the ``strategy`` parameter, the CLI and :func:`make_strategy`.
 STRATEGIES = ('lqr', 'lmpc', 'nmpc')
@@ -54,7 +66,8 @@ def make_strategy(name: str, config: StrategyConfig | None = None, **options) ->
         omitted.
     **options
         Strategy-specific options, e.g. ``continuous=True`` or ``discretisation='zoh'`` for
-        LQR, ``solver='ipopt'`` for NMPC (see :func:`strategy_options`).
+        LQR, ``solver='osqp'`` for LMPC, ``solver='ipopt'`` for NMPC (see
+        :func:`strategy_options`).
 
     Returns
     -------
@@ -74,5 +87,7 @@ def make_strategy(name: str, config: StrategyConfig | None = None, **options) ->
     return cls(StrategyConfig() if config is None else config, **options)
 
 
-__all__ = ['STRATEGIES', 'ControlResult', 'Strategy', 'StrategyConfig', 'make_strategy',
+__all__ = ['COMPILED_SOLVERS', 'DEFAULT_LMPC_SOLVER', 'DEFAULT_NMPC_SOLVER', 'LMPC_SOLVERS',
+           'NMPC_SOLVERS', 'SOLVERS', 'STRATEGIES', 'ControlResult', 'Strategy',
+           'StrategyConfig', 'check_solver', 'make_strategy', 'solver_problem',
            'strategy_class', 'strategy_options']

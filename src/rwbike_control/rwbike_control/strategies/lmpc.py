@@ -1,14 +1,16 @@
-"""Linear MPC: the paper's condensed QP, eqs. (19)–(25), solved with OSQP (no ROS dependency).
+"""Linear MPC: the paper's condensed QP, eqs. (19)–(25), solved by DAQP or OSQP (no ROS).
 
 The linear model (eq. (11)) is discretised with Euler (eq. (18)); the terminal weight
 ``Q_N`` is the discrete Riccati solution of the same model and weights, so that without
 active constraints the LMPC law *is* the discrete LQR (the finite-horizon cost with the
 infinite-horizon cost-to-go as terminal cost). The QP is set up once; each tick updates
-only its linear term ``q = Fᵀx`` and warm-starts from the shifted previous solution.
+only its linear term ``q = Fᵀx``. DAQP (the default, :mod:`.qp`) starts from the previous
+active set; OSQP warm-starts from the shifted previous solution.
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -20,6 +22,8 @@ from rwbike_plant.model import DISCRETISATIONS, discretise, linear_model
 
 from .base import ControlResult, Strategy, StrategyConfig
 from .lqr import design_lqr, solve_riccati
+from .qp import BoxQp, exit_status
+from .solvers import DEFAULT_LMPC_SOLVER, check_solver
 
 #: OSQP settings: tight tolerances (the unconstrained LMPC must equal the LQR to ~1e-8 V),
 #: quiet (polishing is off: it prints a line whenever no bound is active, even with
@@ -88,7 +92,7 @@ def condensed_qp(Ad, Bd, Q, R, Q_N, horizon: int) -> tuple[np.ndarray, np.ndarra
 
 
 class LmpcStrategy(Strategy):
-    """Linear MPC with the input bounds of eq. (24), solved by OSQP.
+    """Linear MPC with the input bounds of eq. (24), solved by DAQP or OSQP.
 
     Parameters
     ----------
@@ -97,8 +101,11 @@ class LmpcStrategy(Strategy):
     discretisation : {'euler', 'zoh'}, optional
         Discretisation of the prediction model; ``'euler'`` (default) is eq. (18).
     max_iter : int, optional
-        OSQP's iteration limit (≥ 1), default 4000. A solve that hits it is reported as a
-        failure (``success=False``) and the clipped LQR law is returned.
+        The QP solver's iteration limit (≥ 1), default 4000. A solve that hits it is
+        reported as a failure (``success=False``) and the clipped LQR law is returned.
+    solver : {'osqp', 'daqp'}, optional
+        The QP solver (:data:`.solvers.LMPC_SOLVERS`); default
+        :data:`.solvers.DEFAULT_LMPC_SOLVER`.
 
     Attributes
     ----------
@@ -113,7 +120,7 @@ class LmpcStrategy(Strategy):
     name = 'lmpc'
 
     def __init__(self, config: StrategyConfig | None = None, discretisation: str = 'euler',
-                 max_iter: int = OSQP_SETTINGS['max_iter']):
+                 max_iter: int = OSQP_SETTINGS['max_iter'], solver: str = DEFAULT_LMPC_SOLVER):
         config = StrategyConfig() if config is None else config
         if not isinstance(config, StrategyConfig):
             raise ValueError(f'config must be a StrategyConfig, got {type(config).__name__}')
@@ -123,6 +130,7 @@ class LmpcStrategy(Strategy):
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
                 or max_iter < 1:
             raise ValueError(f'max_iter must be an integer >= 1, got {max_iter!r}')
+        self.solver_name = check_solver('lmpc', solver)
         super().__init__(config)
         self.discretisation = discretisation
         A, B = linear_model(config.params)
@@ -132,6 +140,7 @@ class LmpcStrategy(Strategy):
         self.horizon = config.horizon
         self.H, self.F = condensed_qp(self.Ad, self.Bd, config.Q, config.R, self.Q_N,
                                       self.horizon)
+        self._Ft = np.ascontiguousarray(self.F.T)   # q = Fᵀx each tick
         # The unconstrained minimiser U = -H⁻¹Fᵀx, to seed warm starts.
         self._unconstrained = -np.linalg.solve(self.H, self.F.T)
         lim = config.voltage_limit_v
@@ -139,14 +148,20 @@ class LmpcStrategy(Strategy):
         if not (np.all(np.isfinite(self.H)) and np.all(np.isfinite(self.F))):
             raise ValueError('the LMPC QP is not finite for this configuration (check the '
                              'weights and dt_s)')
-        self._solver = osqp.OSQP()
-        try:
-            self._solver.setup(sp.csc_matrix(np.triu(self.H)), np.zeros(n_u),
-                               sp.identity(n_u, format='csc'), np.full(n_u, -lim),
-                               np.full(n_u, lim), **{**OSQP_SETTINGS, 'max_iter': int(max_iter)})
-        except Exception as exc:  # noqa: BLE001 - report OSQP's refusal as a config error
-            raise ValueError(f'OSQP refused the LMPC problem (horizon {self.horizon}, '
-                             f'dt_s {config.dt_s}): {exc!r}') from None
+        if self.solver_name == 'daqp':
+            self._qp = BoxQp(self.H, np.full(n_u, -lim), np.full(n_u, lim), int(max_iter))
+            self._solve = self._solve_daqp
+        else:
+            self._solver = osqp.OSQP()
+            try:
+                self._solver.setup(sp.csc_matrix(np.triu(self.H)), np.zeros(n_u),
+                                   sp.identity(n_u, format='csc'), np.full(n_u, -lim),
+                                   np.full(n_u, lim),
+                                   **{**OSQP_SETTINGS, 'max_iter': int(max_iter)})
+            except Exception as exc:  # noqa: BLE001 - report OSQP's refusal as a config error
+                raise ValueError(f'OSQP refused the LMPC problem (horizon {self.horizon}, '
+                                 f'dt_s {config.dt_s}): {exc!r}') from None
+            self._solve = self._solve_osqp
         self._u_prev = np.zeros(n_u)
         self._y_prev = np.zeros(n_u)
 
@@ -156,11 +171,15 @@ class LmpcStrategy(Strategy):
     def reset(self, state=None, last_voltage: float = 0.0) -> None:
         """Re-seed the warm start.
 
-        With a ``state``, from the unconstrained solution at that state clipped to the
-        limit; otherwise a constant sequence at ``last_voltage`` (clipped). Duals are zeroed
-        and OSQP's step size ``rho`` returns to its initial value, so that a run after a
-        reset repeats exactly.
+        DAQP forgets its active set. OSQP is seeded, with a ``state``, from the
+        unconstrained solution at that state clipped to the limit, otherwise from a
+        constant sequence at ``last_voltage`` (clipped); its duals are zeroed and its step
+        size ``rho`` returns to its initial value. Either way a run after a reset repeats
+        exactly.
         """
+        if self.solver_name == 'daqp':
+            self._qp.cold_start()
+            return
         self._solver.update_settings(rho=OSQP_SETTINGS['rho'])
         if state is not None:
             x = self._checked(state)
@@ -171,26 +190,34 @@ class LmpcStrategy(Strategy):
         self._u_prev = seed
         self._y_prev = np.zeros(self.horizon)
 
+    def _solve_daqp(self, q: np.ndarray) -> tuple[float, str, int, bool]:
+        u, flag, iterations = self._qp.solve(q)
+        return float(u[0]), 'solved' if flag == 1 else exit_status(flag), iterations, flag >= 1
+
+    def _solve_osqp(self, q: np.ndarray) -> tuple[float, str, int, bool]:
+        self._solver.update(q=q)
+        # Shift: the tail of the previous plan, its last input repeated.
+        self._solver.warm_start(x=np.append(self._u_prev[1:], self._u_prev[-1]),
+                                y=np.append(self._y_prev[1:], self._y_prev[-1]))
+        res = self._solver.solve(raise_error=False)
+        status = str(res.info.status)
+        solved = status == 'solved' and bool(np.all(np.isfinite(res.x)))
+        if solved:
+            self._u_prev = np.array(res.x, dtype=float)
+            self._y_prev = np.array(res.y, dtype=float)
+        return float(res.x[0]), status, int(res.info.iter), solved
+
     def compute(self, state) -> ControlResult:
         """Solve the QP (25) at ``state`` and return its first input."""
         start = time.perf_counter()
         x = self._checked(state)
         try:
-            q = self.F.T @ x
-            self._solver.update(q=q)
-            # Shift: the tail of the previous plan, its last input repeated.
-            self._solver.warm_start(x=np.append(self._u_prev[1:], self._u_prev[-1]),
-                                    y=np.append(self._y_prev[1:], self._y_prev[-1]))
-            res = self._solver.solve(raise_error=False)
-            status = str(res.info.status)
-            iterations = int(res.info.iter)
-            solved = status == 'solved' and np.all(np.isfinite(res.x))
+            voltage, status, iterations, solved = self._solve(self._Ft @ x)
+            solved = solved and math.isfinite(voltage)
         except Exception as exc:  # noqa: BLE001 - a solver failure must never propagate
             status, iterations, solved = f'error: {exc}', 0, False
         if solved:
-            self._u_prev = np.array(res.x, dtype=float)
-            self._y_prev = np.array(res.y, dtype=float)
-            voltage = self._clip(float(self._u_prev[0]))
+            voltage = self._clip(voltage)
         else:
             voltage = self._fallback(x)
             self.reset(x)
