@@ -24,7 +24,14 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 from support import executable
 
-from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies import (
+    DEFAULT_LMPC_SOLVER,
+    DEFAULT_NMPC_SOLVER,
+    STRATEGIES,
+    StrategyConfig,
+    make_strategy,
+)
+from rwbike_control.strategies.compiled import compiler_problem
 from rwbike_msgs_py import contract, convert, params
 
 WAIT_S = 30.0
@@ -118,9 +125,10 @@ def get_params(probe, names, node: str = contract.CONTROLLER_NODE) -> dict:
     return {n: list(v) if isinstance(v, array.array) else v for n, v in values.items()}
 
 
-def expected_voltage(name: str, x, **config) -> float:
+def expected_voltage(name: str, x, solver: str | None = None, **config) -> float:
     """What strategy ``name`` commands at a held state ``x`` (after a few ticks there)."""
-    strategy = make_strategy(name, StrategyConfig(**config))
+    strategy = make_strategy(name, StrategyConfig(**config),
+                             **({} if solver is None else {'solver': solver}))
     strategy.reset(x, 0.0)
     for _ in range(20):
         v = strategy.compute(x).voltage
@@ -168,6 +176,82 @@ def test_rebuild_parameters_apply(processes, ros_node):
         'q_diag': q, 'r': 20.0, 'horizon': 10}
 
 
+@pytest.mark.parametrize('name, strategy, solver', [
+    ('lmpc_solver', 'lmpc', 'osqp'),
+    ('nmpc_solver', 'nmpc', 'sqp'),
+    pytest.param('nmpc_solver', 'nmpc', 'rti_c', marks=pytest.mark.skipif(
+        bool(compiler_problem()), reason=compiler_problem())),
+])
+def test_solver_parameters_switch_at_run_time(processes, ros_node, tmp_path, name, strategy,
+                                              solver):
+    start_controller(processes, {'strategy': strategy},
+                     env={'RWBIKE_CACHE_DIR': str(tmp_path / 'cache')})
+    plant = Plant(ros_node)
+    plant.wait_connected(plant.truth)
+    default = DEFAULT_LMPC_SOLVER if name == 'lmpc_solver' else DEFAULT_NMPC_SOLVER
+    plant.feed_until(lambda: plant.diag.get(name) == default
+                     and plant.diag.get(contract.DIAG_KEY_STRATEGY) == strategy,
+                     what=f'{strategy} on {default} active')
+    result, = set_params(ros_node, {name: solver})
+    assert result.successful, result.reason
+    # Rebuilt off the control path, then swapped in: the diagnostics name the new solver.
+    plant.feed_until(lambda: plant.diag.get(name) == solver and plant.diag['build_error'] == ''
+                     and plant.diag['rebuild_pending'] == 'False', what=f'{solver} in use')
+    want = expected_voltage(strategy, STATE, solver=solver)
+    plant.feed_until(lambda: plant.voltages and abs(plant.voltages[-1] - want) < 1e-6,
+                     what=f'{strategy}/{solver} commanding {want:.4f} V')
+    assert plant.diag.get(contract.DIAG_KEY_STRATEGY) == strategy
+    assert get_params(ros_node, [name]) == {name: solver}
+    if solver == 'rti_c':
+        assert list((tmp_path / 'cache' / 'compiled').glob('*/lib*.so')), \
+            'the compiled library is in the cache the node was given'
+
+
+def test_compiled_solver_without_a_compiler_is_refused_and_nothing_changes(processes, ros_node):
+    start_controller(processes, {'strategy': 'nmpc'}, env={'CC': '/nonexistent/bin/cc'})
+    plant = Plant(ros_node)
+    plant.wait_connected(plant.truth)
+    result, = set_params(ros_node, {'nmpc_solver': 'rti_c'})
+    assert not result.successful
+    for word in ('nmpc_solver', 'rti_c', 'no C compiler', '/nonexistent/bin/cc'):
+        assert word in result.reason, (word, result.reason)
+    assert get_params(ros_node, ['nmpc_solver']) == {'nmpc_solver': DEFAULT_NMPC_SOLVER}
+    want = expected_voltage('nmpc', STATE)
+    plant.feed_until(lambda: plant.voltages and abs(plant.voltages[-1] - want) < 1e-6
+                     and plant.diag.get('nmpc_solver') == DEFAULT_NMPC_SOLVER,
+                     what='the nmpc still commanding on its solver')
+
+
+def test_start_up_on_a_compiled_solver_without_a_compiler_exits_with_the_reason(processes):
+    proc = start_controller(processes, {'strategy': 'nmpc', 'nmpc_solver': 'rti_c'},
+                            env={'CC': '/nonexistent/bin/cc'})
+    assert proc.wait(timeout=WAIT_S) == 2
+    out = processes.log_of(proc)
+    assert 'Traceback' not in out, out
+    assert "no C compiler: '/nonexistent/bin/cc' not found" in out, out
+
+
+def test_a_failed_compiled_build_keeps_the_running_strategy(processes, ros_node, tmp_path):
+    # ``false`` is a compiler that is found but fails: only the build can tell.
+    proc = start_controller(processes, {'strategy': 'nmpc'},
+                            env={'CC': 'false', 'RWBIKE_CACHE_DIR': str(tmp_path / 'cache')})
+    plant = Plant(ros_node)
+    plant.wait_connected(plant.truth)
+    result, = set_params(ros_node, {'nmpc_solver': 'rti_c'})
+    assert result.successful, result.reason
+    plant.feed_until(lambda: 'the C compiler failed' in plant.diag.get('build_error', ''),
+                     what='the failed build reported')
+    assert plant.diag['nmpc_solver'] == DEFAULT_NMPC_SOLVER
+    assert "nmpc_solver='rti_c'" in plant.diag['build_error']
+    n = len(plant.voltages)
+    want = expected_voltage('nmpc', STATE)
+    plant.feed_until(lambda: len(plant.voltages) > n + 5
+                     and abs(plant.voltages[-1] - want) < 1e-6
+                     and plant.diag.get(contract.DIAG_KEY_STRATEGY) == 'nmpc',
+                     what='the nmpc still balancing on its old solver')
+    assert proc.poll() is None
+
+
 #: Refused changes: (parameter, value, words the reason must contain).
 REFUSED = [
     ('strategy', 'foo', ["'foo'", "'lqr'", "'lmpc'", "'nmpc'"]),
@@ -182,7 +266,8 @@ REFUSED = [
     ('q_diag', [1.0, 2.0, 3.0], ['q_diag', '4 entries']),
     ('q_diag', [1.0, 0.0, -1.0, 0.0], ['q_diag', '-1']),
     ('preset', 'mars', ['preset', "'mars'", 'paper', 'table1']),
-    ('nmpc_solver', 'qpoases', ['nmpc_solver', "'qpoases'", 'sqp', 'ipopt']),
+    ('nmpc_solver', 'qpoases', ['nmpc_solver', "'qpoases'", 'sqp', 'rti', 'rti_c', 'ipopt']),
+    ('lmpc_solver', 'qpoases', ['lmpc_solver', "'qpoases'", 'osqp', 'daqp']),
     ('sensing', 'imu', ['sensing', 'read-only']),
     ('rate_hz', 50.0, ['rate_hz', 'read-only']),
     ('stale_timeout_s', 0.5, ['stale_timeout_s', 'read-only']),
@@ -221,7 +306,7 @@ def test_invalid_parameter_is_refused_with_a_reason(running_controller, name, va
     probe = running_controller
     node = f'{REFUSAL_NS}/{contract.CONTROLLER_NODE}'
     names = ['strategy', 'horizon', 'voltage_limit_v', 'r', 'q_diag', 'preset', 'nmpc_solver',
-             'sensing', 'rate_hz']
+             'lmpc_solver', 'sensing', 'rate_hz']
     before = get_params(probe, names, node)
     result, = set_params(probe, {name: value}, node)
     assert not result.successful

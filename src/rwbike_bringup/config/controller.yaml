@@ -14,7 +14,8 @@
     r: 10.0                  # R (> 0)
     horizon: 5               # MPC horizon N (1..50)
     voltage_limit_v: 12.0    # |V| <= voltage_limit_v (0 < v <= 24)
-    nmpc_solver: sqp         # sqp (CasADi sqpmethod + qrqp) | ipopt
+    lmpc_solver: daqp        # daqp (dual active set) | osqp; switchable at run time (rebuild)
+    nmpc_solver: rti         # rti (1 Gauss-Newton SQP step per tick) | rti_c (the same, QP data compiled to C; needs cc) | sqp (CasADi sqpmethod + qrqp, converged) | ipopt
     lockstep_wait_timeout_s: 0.5  # lockstep: max wall wait of a tick for its samples (s)
     # Supervisor (read-only): arming, stale input, solve deadline, fall detection.
     auto_arm: true           # arm by itself when the data is fresh and the bike near upright

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import os
 import platform
 import sys
 import time
@@ -213,6 +214,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _cpu_model() -> str:
+    """The processor's name as Linux reports it ('' elsewhere)."""
+    try:
+        with open('/proc/cpuinfo') as info:
+            for line in info:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the selected sections and print them."""
     parser = build_parser()
@@ -243,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     if options.json:
         print_json({
             'machine': {'python': platform.python_version(), 'numpy': np.__version__,
-                        'platform': platform.platform()},
+                        'platform': platform.platform(), 'cpu': _cpu_model(),
+                        'cpus': os.cpu_count(), 'load_average': list(os.getloadavg())},
             'sections': [r.as_dict() for r in results],
         })
     else:

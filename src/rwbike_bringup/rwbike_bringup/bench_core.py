@@ -19,13 +19,14 @@ N (5, 20, 50 by default):
    states of the first horizon, its ``max_diff_v`` against the LMPC reference (whose
    unconstrained law it is).
 
-Ratios to LQR in the same run (``median_x_lqr``) are the figures to read: the machine is
-shared. ``docs/benchmarks.md`` has a table and how to read it.
+Ratios to LQR (``median_x_lqr``) are the figures to read: the machine is shared, so the LQR
+is timed beside every row, by turns of :data:`BLOCK_TICKS` ticks on the same states, and
+each row's median is divided by the median of the LQR calls beside it.
+``docs/benchmarks.md`` has a table and how to read it.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -174,18 +175,39 @@ def reference(horizon: int, tilt_deg: float, ticks: int) -> Reference:
                      lmpc_v=lmpc_v, failures=timed.failures + lmpc_failures)
 
 
-def measure(strategy: Strategy, states: np.ndarray, expected_v: np.ndarray, item: str) -> dict:
-    """Time ``strategy.compute`` over ``states`` in order; its row against ``expected_v``."""
+#: Ticks per block of :func:`measure`: a row and its LQR yardstick take turns by blocks.
+BLOCK_TICKS = 50
+
+
+def measure(strategy: Strategy, states: np.ndarray, expected_v: np.ndarray, item: str,
+            yardstick: Strategy) -> dict:
+    """Time ``strategy.compute`` over ``states`` in order; its row against ``expected_v``.
+
+    The states go by blocks of :data:`BLOCK_TICKS`: the strategy computes a block, then
+    ``yardstick`` (the LQR) computes the same block, each call timed. The yardstick thus
+    runs under the load of the same seconds of the machine, with its caches as warm as in
+    a loop of its own (one call beside each call would time it after the heavy solver had
+    evicted them); ``median_x_lqr`` is the ratio of the two medians.
+    """
     strategy.reset(states[0], 0.0)
-    samples, voltages, failures = np.empty(len(states)), np.empty(len(states)), 0
+    count = len(states)
+    samples, beside, voltages, failures = np.empty(count), np.empty(count), np.empty(count), 0
     clock = time.perf_counter
-    for k, state in enumerate(states):
-        start = clock()
-        result = strategy.compute(state)
-        samples[k] = clock() - start
-        voltages[k] = result.voltage
-        failures += not result.success
-    return {'item': item, 'ticks': len(states), **percentile_stats(samples),
+    for first in range(0, count, BLOCK_TICKS):
+        block = range(first, min(count, first + BLOCK_TICKS))
+        for k in block:
+            start = clock()
+            result = strategy.compute(states[k])
+            samples[k] = clock() - start
+            voltages[k] = result.voltage
+            failures += not result.success
+        for k in block:
+            start = clock()
+            yardstick.compute(states[k])
+            beside[k] = clock() - start
+    stats = percentile_stats(samples)
+    return {'item': item, 'ticks': count, **stats,
+            'median_x_lqr': stats['median_us'] / (float(np.median(beside)) * 1e6),
             'failures': failures, 'max_diff_v': float(np.max(np.abs(voltages - expected_v)))}
 
 
@@ -234,11 +256,11 @@ def core_rows(ticks: int, tilt_deg: float = 3.0, horizons: Sequence[int] = HORIZ
     for horizon in horizons if any(s in SOLVERS for s in strategies) else horizons[:1]:
         refs[horizon] = reference(horizon, tilt_deg, ticks)
     first = refs[horizons[0]]
-    # LQR is the yardstick of every ratio: always measured.
+    # LQR is the yardstick of every ratio: always measured, and timed beside every row.
     lqr = make_strategy('lqr', StrategyConfig(preset='paper'))
-    row = measure(lqr, first.states, first.lmpc_v, item_name('lqr'))
-    lqr_median = row['median_us']
-    rows.append(row)
+    rows.append(measure(make_strategy('lqr', StrategyConfig(preset='paper')), first.states,
+                        first.lmpc_v, item_name('lqr'), lqr))
+    lqr_median = rows[-1]['median_us']
     for strategy in (s for s in strategies if s in SOLVERS):
         for solver in SOLVERS[strategy]:
             if wanted is not None and solver not in wanted:
@@ -257,9 +279,9 @@ def core_rows(ticks: int, tilt_deg: float = 3.0, horizons: Sequence[int] = HORIZ
                     notes.append(f'{item}: not measured: {exc}')
                     continue
                 expected = ref.nmpc_v if strategy == 'nmpc' else ref.lmpc_v
-                rows.append(measure(built, ref.states, expected, item))
-    for row in rows:
-        row['median_x_lqr'] = row['median_us'] / lqr_median if lqr_median > 0 else math.nan
+                rows.append(measure(built, ref.states, expected, item, lqr))
+    for row in rows[:2]:   # the plain references are timed on their own: against the LQR row
+        row['median_x_lqr'] = row['median_us'] / lqr_median
     reference_failures = sum(r.failures for r in refs.values())
     notes[:0] = [
         f'states: the closed loop of the NMPC solved by {REFERENCE_SOLVER} (tol '
@@ -270,7 +292,8 @@ def core_rows(ticks: int, tilt_deg: float = 3.0, horizons: Sequence[int] = HORIZ
         'max_diff_v: largest |first input - reference| on those states (V); references: that '
         f'NMPC run and the LMPC QP solved by IPOPT (tol {LMPC_REFERENCE_TOL:g}); lqr against '
         f'the LMPC reference (N = {horizons[0]}).',
-        'median_x_lqr: the median divided by the lqr median of this run (the figure to '
-        f'read); reference solves that failed: {reference_failures}.',
+        'median_x_lqr: the median over that of the LQR timed beside it (by turns of '
+        f'{BLOCK_TICKS} ticks on the same states: both under the load of the same seconds); '
+        f'the figure to read. Reference solves that failed: {reference_failures}.',
     ]
     return rows, notes
