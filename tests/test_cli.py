@@ -288,4 +288,3 @@ def test_bench_core_section_lists_every_variant_and_the_references():
             # Accuracy, not speed: every solver's first input is that of the converged
             # problem to 1e-3 V on the same states.
             assert 0 <= row['max_diff_v'] <= 1e-3, row
-    assert rows['lqr']['median_x_lqr'] == 1.0

@@ -68,14 +68,7 @@ from .sensing import (
     Tick,
     TickScheduler,
 )
-from .strategies import (
-    DEFAULT_LMPC_SOLVER,
-    DEFAULT_NMPC_SOLVER,
-    LMPC_SOLVERS,
-    NMPC_SOLVERS,
-    STRATEGIES,
-    Strategy,
-)
+from .strategies import SOLVERS, STRATEGIES, Strategy, solvers
 from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
 from .switching import (
     HORIZON_RANGE,
@@ -222,14 +215,10 @@ class ControllerNode(Node):
         p.declare('voltage_limit_v', PAPER_VOLTAGE_LIMIT_V,
                   'Motor voltage bound |V| <= voltage_limit_v (V).',
                   range=(0.0, MAX_VOLTAGE_LIMIT_V), min_exclusive=True)
-        p.declare('lmpc_solver', DEFAULT_LMPC_SOLVER, 'QP solver of the LMPC: daqp '
-                  '(dual active set) or osqp (ADMM); switchable at run time (rebuilt off the '
-                  'control path).', choices=LMPC_SOLVERS)
-        p.declare('nmpc_solver', DEFAULT_NMPC_SOLVER, 'Solver of the NMPC: rti (one '
-                  'Gauss-Newton SQP iteration per tick), rti_c (the same, its QP data compiled '
-                  'to C once and cached; needs a C compiler), sqp (CasADi sqpmethod + qrqp to '
-                  'convergence, the paper\'s method) or ipopt; switchable at run time (rebuilt '
-                  'off the control path).', choices=NMPC_SOLVERS)
+        for strategy, names in SOLVERS.items():   # lmpc_solver, nmpc_solver
+            p.declare(f'{strategy}_solver', solvers.DEFAULT_SOLVERS[strategy],
+                      solvers.SOLVER_HELP[strategy] + ' Switchable at run time (rebuilt off '
+                      'the control path).', choices=names)
         p.declare('lockstep_wait_timeout_s', 0.5, 'Lockstep only: longest wall-clock wait (s) '
                   'of a tick for its samples; then it is computed with what is there (counted '
                   'in stale_ticks; the supervisor judges how old that is, on sim time).',
@@ -276,10 +265,7 @@ class ControllerNode(Node):
 
     def _settings(self, values) -> StrategySettings:
         """The strategy settings from parameter values (missing ones: current or default)."""
-        current = {n: self._value(n) for n in ('preset', 'q_diag', 'r', 'horizon',
-                                               'voltage_limit_v', 'lmpc_solver', 'nmpc_solver',
-                                               'rate_hz')
-                   if self.has_parameter(n)}
+        current = {n: self._value(n) for n in (*SETTING_NAMES, 'rate_hz') if self.has_parameter(n)}
         current.update(values)
         if 'rate_hz' in current:
             current['dt_s'] = 1.0 / float(current['rate_hz'])
@@ -502,9 +488,7 @@ class ControllerNode(Node):
             'tick_time_s': '' if self._last_tick_ns is None else _exact_s(self._last_tick_ns),
             'fault_injection': self.supervisor.strategy.mode,
             'strategy_requested': self.switcher.wanted,
-            # The solvers of the strategies in use (a failed rebuild keeps the old ones).
-            'lmpc_solver': self.switcher.settings.lmpc_solver,
-            'nmpc_solver': self.switcher.settings.nmpc_solver,
+            **{f'{n}_solver': getattr(self.switcher.settings, f'{n}_solver') for n in SOLVERS},
             'sensing': self.assembler.sensing,
             'mode': 'lockstep' if self.lockstep else 'realtime',
             'rate_hz': self._value('rate_hz'),

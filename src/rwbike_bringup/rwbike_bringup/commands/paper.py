@@ -13,12 +13,14 @@ import sys
 from rwbike_bringup import reproduction
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control.strategies import (
+from rwbike_control.strategies import STRATEGIES
+from rwbike_control.strategies.solvers import (
     DEFAULT_LMPC_SOLVER,
     DEFAULT_NMPC_SOLVER,
+    LMPC_SOLVER_HELP,
     LMPC_SOLVERS,
+    NMPC_SOLVER_HELP,
     NMPC_SOLVERS,
-    STRATEGIES,
 )
 from rwbike_plant.model import DISCRETISATIONS, PRESETS
 
@@ -116,11 +118,9 @@ def add_arguments(parser) -> None:
     parser.add_argument('--horizon', type=_args.horizon, default=None,
                         help='MPC prediction horizon N (default: the paper\'s 5)')
     parser.add_argument('--nmpc-solver', choices=NMPC_SOLVERS, default=None,
-                        help='NMPC solver: rti (one Gauss-Newton SQP iteration per tick), '
-                             'rti_c (the same compiled to C; needs a C compiler), sqp '
-                             f'(converged), ipopt (default: {DEFAULT_NMPC_SOLVER})')
+                        help=f'{NMPC_SOLVER_HELP} (default: {DEFAULT_NMPC_SOLVER})')
     parser.add_argument('--lmpc-solver', choices=LMPC_SOLVERS, default=None,
-                        help=f'LMPC QP solver (default: {DEFAULT_LMPC_SOLVER})')
+                        help=f'{LMPC_SOLVER_HELP} (default: {DEFAULT_LMPC_SOLVER})')
     parser.add_argument('--plant-preset', choices=sorted(PRESETS), default=None,
                         help='preset of the simulated plant (default: the same as --preset)')
     parser.add_argument('--mae-window-s', type=_args.positive_float,

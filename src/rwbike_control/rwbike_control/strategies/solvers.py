@@ -28,6 +28,17 @@ DEFAULT_NMPC_SOLVER = 'rti'
 #: strategy -> its solver names (strategies without a choice are absent).
 SOLVERS = {'lmpc': LMPC_SOLVERS, 'nmpc': NMPC_SOLVERS}
 
+#: What the choices mean, in one sentence each (parameter descriptions, ``--help``).
+LMPC_SOLVER_HELP = ('QP solver of the LMPC: daqp (dual active set, from the last active set) '
+                    'or osqp (ADMM, from the shifted plan).')
+NMPC_SOLVER_HELP = ('Solver of the NMPC: rti (one Gauss-Newton SQP iteration per tick from '
+                    'the shifted plan), rti_c (the same, its QP data compiled to C once and '
+                    'cached; needs a C compiler), sqp (CasADi sqpmethod + qrqp to '
+                    'convergence, the paper\'s method) or ipopt.')
+#: strategy -> its default solver, and the sentence about its choices.
+DEFAULT_SOLVERS = {'lmpc': DEFAULT_LMPC_SOLVER, 'nmpc': DEFAULT_NMPC_SOLVER}
+SOLVER_HELP = {'lmpc': LMPC_SOLVER_HELP, 'nmpc': NMPC_SOLVER_HELP}
+
 
 def check_solver(strategy: str, solver: str) -> str:
     """Return ``solver`` if strategy ``strategy`` has it; ValueError naming the choices.
