@@ -29,6 +29,7 @@ from std_msgs.msg import Float64
 from rwbike_bringup.loop import prepare_loop
 from rwbike_control import closed_loop, criteria
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_control.strategies.compiled import compiler_problem
 from rwbike_msgs_py import contract, convert
 
 pytestmark = pytest.mark.system
@@ -295,6 +296,30 @@ def test_lockstep_criteria_equal_offline_simulation(tmp_path, ros_node, strategy
     # The trajectories themselves agree: the same model, RK4 step and zero-order hold.
     np.testing.assert_allclose(run.t_s, offline.t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(run.truth, offline.x, rtol=0, atol=1e-6)
+
+
+#: The solver variants besides each strategy's default, in a lockstep run. ``ipopt`` is left
+#: out: its solves take up to several ms of CPU at N = 5, past the supervisor's 7 ms budget
+#: on a loaded machine, and the LQR fallback on those ticks would make the run differ from
+#: the offline loop by chance (docs/benchmarks.md has its figures).
+LOCKSTEP_SOLVERS = [('lmpc', 'osqp'), ('nmpc', 'sqp'), pytest.param('nmpc', 'rti_c',
+                    marks=pytest.mark.skipif(bool(compiler_problem()),
+                                             reason=compiler_problem()))]
+
+
+@pytest.mark.parametrize('strategy, solver', LOCKSTEP_SOLVERS)
+def test_lockstep_with_another_solver_equals_its_offline_simulation(tmp_path, ros_node,
+                                                                    strategy, solver):
+    duration = 2.0
+    run = run_lockstep(tmp_path, ros_node, strategy, 'ideal', 3.0, duration,
+                       controller_params={f'{strategy}_solver': solver},
+                       label=f'{strategy}/{solver}')
+    diag = run.controller_diag()
+    assert diag[f'{strategy}_solver'] == solver and diag.get('fallback_ticks', '0') == '0', diag
+    offline = closed_loop.simulate(make_strategy(strategy, StrategyConfig(), solver=solver),
+                                   closed_loop.initial_state(3.0), duration)
+    samples = np.rint((run.t_s - run.t_s[0]) / 0.001).astype(int)
+    np.testing.assert_allclose(run.truth, offline.x[samples], rtol=0, atol=1e-6)
 
 
 # --- switching while the loop runs --------------------------------------------------------------
