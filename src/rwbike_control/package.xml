@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rwbike_msgs_py</exec_depend>
   <exec_depend>rwbike_plant</exec_depend>
+  <exec_depend>rwbike_imu</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -149,6 +149,69 @@ def _disturbance_function(disturbance) -> Callable[[float], float]:
     return lambda _t: value
 
 
+@dataclass(frozen=True)
+class RunSetup:
+    """A closed-loop run's checked inputs (:func:`prepare_run`).
+
+    Attributes
+    ----------
+    strategy : Strategy
+        Built if a name was given.
+    plant : BikeParameters
+        The plant's parameters (the strategy's when none were given).
+    x0 : numpy.ndarray, shape (4,)
+    n_steps : int
+        Physics steps in the run.
+    steps_per_tick : int
+        Physics steps per control period.
+    physics_step_s, control_period_s, voltage_limit_v : float
+    """
+
+    strategy: Strategy
+    plant: BikeParameters
+    x0: np.ndarray
+    n_steps: int
+    steps_per_tick: int
+    physics_step_s: float
+    control_period_s: float
+    voltage_limit_v: float
+
+
+def prepare_run(strategy: Strategy | str, x0, duration_s: float,
+                params: BikeParameters | None, control_period_s: float,
+                physics_step_s: float, voltage_limit_v: float) -> RunSetup:
+    """Check a closed-loop run's inputs and build the strategy if it is given by name.
+
+    The arguments are those of :func:`simulate`.
+
+    Raises
+    ------
+    ValueError
+        Bad state, non-positive durations or limit, a control period that is not a whole
+        number of physics steps, or an unknown strategy name.
+    """
+    x = check_state(x0, 'x0')
+    duration_s = check_positive(duration_s, 'duration_s')
+    control_period_s = check_positive(control_period_s, 'control_period_s')
+    physics_step_s = check_positive(physics_step_s, 'physics_step_s')
+    voltage_limit_v = check_positive(voltage_limit_v, 'voltage_limit_v')
+    ratio = control_period_s / physics_step_s
+    steps_per_tick = int(round(ratio))
+    if steps_per_tick < 1 or abs(ratio - steps_per_tick) > 1e-6 * ratio:
+        raise ValueError(f'control_period_s ({control_period_s}) must be a whole multiple of '
+                         f'physics_step_s ({physics_step_s})')
+    n_steps = max(1, int(round(duration_s / physics_step_s)))
+    if isinstance(strategy, str):
+        config = StrategyConfig(dt_s=control_period_s, voltage_limit_v=voltage_limit_v,
+                                **({'params': params} if params is not None else {}))
+        strategy = make_strategy(strategy, config)
+    if not isinstance(strategy, Strategy):
+        raise ValueError(f'strategy must be a Strategy or one of its names, got {strategy!r}')
+    plant = strategy.config.params if params is None else params
+    return RunSetup(strategy, plant, x, n_steps, steps_per_tick, physics_step_s,
+                    control_period_s, voltage_limit_v)
+
+
 def simulate(strategy: Strategy | str, x0, duration_s: float = 3.0,
              params: BikeParameters | None = None, control_period_s: float = 0.01,
              physics_step_s: float = 0.001, voltage_limit_v: float = 12.0,
@@ -188,24 +251,10 @@ def simulate(strategy: Strategy | str, x0, duration_s: float = 3.0,
         Bad state, non-positive durations or limit, a control period that is not a whole
         number of physics steps, an unknown strategy name, or a non-finite disturbance.
     """
-    x = check_state(x0, 'x0')
-    duration_s = check_positive(duration_s, 'duration_s')
-    control_period_s = check_positive(control_period_s, 'control_period_s')
-    physics_step_s = check_positive(physics_step_s, 'physics_step_s')
-    voltage_limit_v = check_positive(voltage_limit_v, 'voltage_limit_v')
-    ratio = control_period_s / physics_step_s
-    steps_per_tick = int(round(ratio))
-    if steps_per_tick < 1 or abs(ratio - steps_per_tick) > 1e-6 * ratio:
-        raise ValueError(f'control_period_s ({control_period_s}) must be a whole multiple of '
-                         f'physics_step_s ({physics_step_s})')
-    n_steps = max(1, int(round(duration_s / physics_step_s)))
-    if isinstance(strategy, str):
-        config = StrategyConfig(dt_s=control_period_s, voltage_limit_v=voltage_limit_v,
-                                **({'params': params} if params is not None else {}))
-        strategy = make_strategy(strategy, config)
-    if not isinstance(strategy, Strategy):
-        raise ValueError(f'strategy must be a Strategy or one of its names, got {strategy!r}')
-    plant = strategy.config.params if params is None else params
+    run = prepare_run(strategy, x0, duration_s, params, control_period_s, physics_step_s,
+                      voltage_limit_v)
+    x, strategy, plant, physics_step_s = run.x0, run.strategy, run.plant, run.physics_step_s
+    n_steps, steps_per_tick, voltage_limit_v = run.n_steps, run.steps_per_tick, run.voltage_limit_v
     torque_at = _disturbance_function(disturbance)
 
     t = np.arange(n_steps + 1) * physics_step_s

@@ -178,14 +178,27 @@ def accel_roll(accel) -> float:
     return math.atan2(float(accel[1]), float(accel[2]))
 
 
-def adaptive_weight(accel_norm: float, gravity_m_s2: float) -> float:
-    """Weight of the accelerometer for a reading of magnitude ``accel_norm``, in [0, 1]."""
+def adaptive_weight(accel_norm: float, gravity_m_s2: float,
+                    full_trust: float = ADAPTIVE_FULL_TRUST,
+                    no_trust: float = ADAPTIVE_NO_TRUST) -> float:
+    """Weight of the accelerometer for a reading of magnitude ``accel_norm``, in [0, 1].
+
+    Parameters
+    ----------
+    accel_norm : float
+        ``|a|`` (m/s²).
+    gravity_m_s2 : float
+        g (m/s²), > 0.
+    full_trust, no_trust : float, optional
+        ``| |a| − g |`` as a fraction of g up to which the weight is 1, and from which it is
+        0 (linear in between); ``0 ≤ full_trust < no_trust``. Defaults 0.1 and 0.2.
+    """
     err = abs(accel_norm - gravity_m_s2) / gravity_m_s2
-    if err <= ADAPTIVE_FULL_TRUST:
+    if err <= full_trust:
         return 1.0
-    if err >= ADAPTIVE_NO_TRUST:
+    if err >= no_trust:
         return 0.0
-    return (ADAPTIVE_NO_TRUST - err) / (ADAPTIVE_NO_TRUST - ADAPTIVE_FULL_TRUST)
+    return (no_trust - err) / (no_trust - full_trust)
 
 
 def wrap_angle(angle: float) -> float:

@@ -45,6 +45,12 @@ DEFAULT_GYRO_NOISE_STD_RAD_S = 0.005
 DEFAULT_ACCEL_NOISE_STD_M_S2 = 0.03
 #: A residual gyro zero-rate offset after factory trimming (0.57 °/s).
 DEFAULT_GYRO_BIAS_RAD_S = 0.01
+#: Height of the IMU above the ground line (m): on the frame, near the bike's centre of mass
+#: (L1 = 0.25 m in Table 1).
+DEFAULT_IMU_HEIGHT_M = 0.25
+#: Sample rates of the simulated sensors (Hz): IMU output data rate, encoder read-out.
+DEFAULT_IMU_RATE_HZ = 200.0
+DEFAULT_ENCODER_RATE_HZ = 100.0
 #: Encoder counts per wheel revolution: a 64-count/rev quadrature encoder on the motor shaft
 #: (Pololu 37D-class metal gearmotor) times the 25:1 gear of Table 1.
 DEFAULT_ENCODER_COUNTS_PER_REV = 64 * 25

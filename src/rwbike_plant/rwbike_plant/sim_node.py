@@ -243,8 +243,9 @@ class PlantNode(Node):
                   range=(-1e4, 1e4), read_only=True)
         r.declare('physics_step_s', 0.001, 'Largest RK4 step of the integration (s)',
                   range=(0.0, 0.01), min_exclusive=True, read_only=True)
-        for stream, rate, what in (('imu', 200.0, 'imu/data_raw'),
-                                   ('encoder', 100.0, 'wheel/joint_states'),
+        for stream, rate, what in (('imu', sensors.DEFAULT_IMU_RATE_HZ, 'imu/data_raw'),
+                                   ('encoder', sensors.DEFAULT_ENCODER_RATE_HZ,
+                                    'wheel/joint_states'),
                                    ('truth', 100.0, 'state/true')):
             r.declare(f'{stream}_rate_hz', rate, f'Sample rate of {what} (Hz); in lockstep '
                       'there is also a sample at every control period boundary',
@@ -262,8 +263,8 @@ class PlantNode(Node):
                   range=(0.0, 100.0), min_exclusive=True)
         r.declare('push_duration_s', 0.1, 'How long a push on disturbance/push lasts (s)',
                   range=(0.0, 10.0), min_exclusive=True)
-        r.declare('imu_height_m', 0.25, 'Height of the IMU above the ground line (m)',
-                  range=(0.0, 2.0))
+        r.declare('imu_height_m', sensors.DEFAULT_IMU_HEIGHT_M,
+                  'Height of the IMU above the ground line (m)', range=(0.0, 2.0))
         r.declare('gyro_bias_rad_s', sensors.DEFAULT_GYRO_BIAS_RAD_S,
                   'Constant bias of the gyro x axis (rad/s)', range=(-1.0, 1.0))
         r.declare('gyro_noise_std_rad_s', sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,

@@ -1,0 +1,430 @@
+"""Tilt and gyro bias estimated together: a Kalman filter on the IMU alone (pure core).
+
+Two errors of :class:`rwbike_imu.complementary.ComplementaryFilter` on the balancing bike
+(issue 13) are removed here:
+
+- **The gyro bias is a state.** The filter estimates ``x = [θ, b]`` (tilt, gyro x bias)
+  from the gyro (the input: ``θ̇ = ω_x − b``) and the accelerometer's tilt (the
+  measurement), so the bias is learnt from the first samples on — at rest or moving — and
+  followed as it drifts; no start-up calibration or rest test is needed. A complementary
+  filter with a fixed bias is off by ``bias error × τ`` for as long as the bias is wrong.
+- **The accelerometer is corrected for the frame's rotation.** An IMU at height ``r``
+  above the ground line reads ``f_y = g sin θ − r θ̈`` and ``f_z = g cos θ − r θ̇²``
+  (:func:`rwbike_plant.sensors.specific_force`). When the motor kicks, ``r θ̈`` tilts the
+  accelerometer's roll by up to several degrees, and the adaptive weight does not see it:
+  near upright the tangential term is orthogonal to gravity and hardly changes ``|a|``.
+  With the gyro rate ``θ̇ = ω_x − b`` and its rate of change ``θ̈ ≈ Δω_x / Δt`` (the bias
+  cancels in the difference), both terms are added back before the roll is taken
+  (:func:`gravity_tilt`). The difference of the gyro's white noise enters the
+  measurement; after the filter it is the gyro noise scaled by ``r / (g τ)`` (a few
+  percent), so no smoothing is applied (a smoothed difference lags the kick).
+
+The filter (per accepted sample, ``Δt`` from the stamps)::
+
+    predict  θ ← θ + (ω̄ − b) Δt,  P ← F P Fᵀ + diag(N_ω² Δt, N_b² Δt),  F = [[1, −Δt], [0, 1]]
+    measure  z = gravity_tilt(a, ω − b, Δω / Δt, r),  R = (N_a / g)² / (Δt w²)
+    update   K = P Hᵀ / (H P Hᵀ + R),  x ← x + K wrap(z − θ),  P ← P − K H P,  H = [1, 0]
+
+with ``ω`` the gyro's x reading and ``ω̄`` the mean of this and the previous one (the
+trapezoidal rule; with the newest reading alone the tilt runs ahead by ``θ̈ Δt / 2`` per
+step while the motor accelerates the frame). ``N_ω`` (``gyro_noise_rad_s_rthz``), ``N_a``
+(``accel_noise_m_s2_rthz``) and ``N_b`` (``bias_drift_rad_s2_rthz``) are noise densities,
+so the filter is the same at any sample rate: white noise of standard deviation σ per
+sample at rate f has density ``σ / √f``. ``w`` is the accelerometer's adaptive weight (1
+while ``| |f| − g |`` is within ``adaptive_full_trust_g`` of g, 0 beyond
+``adaptive_no_trust_g``, linear in between; no update at 0), computed on the corrected
+specific force. In steady state this is a complementary filter with an integral (PI)
+correction of the bias (:meth:`KalmanConfig.steady_gains`).
+
+The tilt rate returned is ``ω − b``, the newest reading: any smoothing would delay it, and
+a delayed rate changes the controller's damping (it even lowers the MAE of a run below the
+ideal sensing's, which is not better estimation).
+
+Bad samples are refused and counted as by the complementary filter
+(:class:`rwbike_imu.samples.SampleGate`); a gap longer than ``max_gap_s`` re-initialises the
+tilt from the accelerometer (the bias and its variance are kept); a restart of time resets
+the filter. The estimate is ``calibrated`` once the bias's standard deviation is below
+``calibrated_bias_std_rad_s``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rwbike_imu.complementary import (
+    ADAPTIVE_FULL_TRUST,
+    ADAPTIVE_NO_TRUST,
+    INIT_ACCEL_TOLERANCE,
+    Estimate,
+    adaptive_weight,
+    wrap_angle,
+)
+from rwbike_imu.samples import SampleGate
+
+#: White noise of the simulated plant's IMU (``rwbike_plant.sensors`` defaults: 0.005 rad/s
+#: and 0.03 m/s² per sample at 200 Hz) as densities (σ / √f).
+DEFAULT_GYRO_NOISE_RAD_S_RTHZ = 0.005 / math.sqrt(200.0)
+DEFAULT_ACCEL_NOISE_M_S2_RTHZ = 0.03 / math.sqrt(200.0)
+
+
+def gravity_tilt(accel, tilt_rate: float, tilt_acc: float, imu_height_m: float) -> float:
+    """Tilt from an accelerometer on the rotating frame, its own acceleration removed (rad).
+
+    Parameters
+    ----------
+    accel : array_like, shape (3,)
+        Specific force in the IMU frame (m/s²).
+    tilt_rate, tilt_acc : float
+        The frame's θ̇ (rad/s) and θ̈ (rad/s²).
+    imu_height_m : float
+        Height ``r`` of the IMU above the ground line (m); 0 gives ``atan2(a_y, a_z)``.
+
+    Returns
+    -------
+    float
+        ``atan2(a_y + r θ̈, a_z + r θ̇²)``: exact for the model of
+        :func:`rwbike_plant.sensors.specific_force`.
+    """
+    return math.atan2(float(accel[1]) + imu_height_m * tilt_acc,
+                      float(accel[2]) + imu_height_m * tilt_rate ** 2)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Settings of the tilt Kalman filter (validated on construction; the reason is named).
+
+    Attributes
+    ----------
+    gyro_noise_rad_s_rthz : float
+        Gyro white-noise density N_ω (rad/s/√Hz), > 0; default: the simulated IMU's.
+    accel_noise_m_s2_rthz : float
+        Accelerometer white-noise density N_a (m/s²/√Hz), > 0; default: the simulated IMU's.
+    bias_drift_rad_s2_rthz : float
+        Random walk of the gyro bias N_b (rad/s²/√Hz = rad/s per √s), ≥ 0; 0 holds the bias
+        constant once learnt.
+    initial_gyro_bias_rad_s : float
+        Bias assumed at the start (rad/s).
+    initial_bias_std_rad_s : float
+        Standard deviation of that assumption (rad/s), > 0.
+    initial_tilt_std_rad : float
+        Standard deviation of the first tilt (taken from the accelerometer), > 0.
+    calibrated_bias_std_rad_s : float
+        The estimate is ``calibrated`` once the bias's standard deviation is below this
+        (rad/s), > 0.
+    imu_height_m : float
+        Height of the IMU above the ground line (m), in [0, 10]; 0 turns the rotation
+        correction off (an IMU on the axis feels no tangential acceleration).
+    adaptive_gain : bool
+        Weigh the accelerometer down when ``| |f| − g |`` grows (``w = 1`` when off).
+    adaptive_full_trust_g, adaptive_no_trust_g : float
+        ``| |f| − g |`` (in g) up to which the weight is 1 and from which it is 0;
+        ``0 ≤ full < no ≤ 1``.
+    gravity_m_s2 : float
+        g (m/s²), > 0.
+    max_gap_s : float
+        A longer gap between stamps re-initialises the tilt (s), > 0.
+    max_accel_m_s2, max_gyro_rad_s : float
+        Readings beyond these (per axis) are refused, > 0.
+    stamp_reset_s : float
+        A stamp more than this before the previous sample restarts the filter (s), > 0.
+    """
+
+    gyro_noise_rad_s_rthz: float = DEFAULT_GYRO_NOISE_RAD_S_RTHZ
+    accel_noise_m_s2_rthz: float = DEFAULT_ACCEL_NOISE_M_S2_RTHZ
+    bias_drift_rad_s2_rthz: float = 1e-4
+    initial_gyro_bias_rad_s: float = 0.0
+    initial_bias_std_rad_s: float = 0.05
+    initial_tilt_std_rad: float = 0.05
+    calibrated_bias_std_rad_s: float = 0.002
+    imu_height_m: float = 0.25
+    adaptive_gain: bool = True
+    adaptive_full_trust_g: float = ADAPTIVE_FULL_TRUST
+    adaptive_no_trust_g: float = ADAPTIVE_NO_TRUST
+    gravity_m_s2: float = 9.81
+    max_gap_s: float = 0.1
+    max_accel_m_s2: float = 16 * 9.81
+    max_gyro_rad_s: float = math.radians(2000.0)
+    stamp_reset_s: float = 1.0
+
+    def __post_init__(self):
+        positive = ('gyro_noise_rad_s_rthz', 'accel_noise_m_s2_rthz', 'initial_bias_std_rad_s',
+                    'initial_tilt_std_rad', 'calibrated_bias_std_rad_s', 'gravity_m_s2',
+                    'max_gap_s', 'max_accel_m_s2', 'max_gyro_rad_s', 'stamp_reset_s')
+        for name in positive:
+            v = getattr(self, name)
+            if not _number(v) or v <= 0:
+                raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
+        v = self.bias_drift_rad_s2_rthz
+        if not _number(v) or v < 0:
+            raise ValueError(f'bias_drift_rad_s2_rthz must be a finite number >= 0, got {v!r}')
+        v = self.imu_height_m
+        if not _number(v) or not 0 <= v <= 10:
+            raise ValueError(f'imu_height_m must be a number in [0, 10] m, got {v!r}')
+        v = self.initial_gyro_bias_rad_s
+        if not _number(v) or abs(v) > self.max_gyro_rad_s:
+            raise ValueError(f'initial_gyro_bias_rad_s must be finite and within '
+                             f'±{self.max_gyro_rad_s:g} rad/s, got {v!r}')
+        if not isinstance(self.adaptive_gain, bool):
+            raise ValueError(f'adaptive_gain must be true or false, got '
+                             f'{self.adaptive_gain!r}')
+        full, none = self.adaptive_full_trust_g, self.adaptive_no_trust_g
+        if not (_number(full) and _number(none) and 0 <= full < none <= 1):
+            raise ValueError(f'adaptive thresholds must satisfy 0 <= adaptive_full_trust_g < '
+                             f'adaptive_no_trust_g <= 1 (in g), got {full!r} and {none!r}')
+
+    def replace(self, **changes) -> KalmanConfig:
+        """A copy with some fields changed (validated; unknown names refused)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(f'unknown Kalman filter setting(s) {unknown}; allowed: '
+                             f'{sorted(names)}')
+        return dataclasses.replace(self, **changes)
+
+    def steady_gains(self) -> tuple[float, float]:
+        """Gains ``(k₁, k₂)`` of the steady-state filter in continuous time.
+
+        With ``e = θ̂ − θ``, the filter is ``θ̂' = ω − b̂ + k₁ (z − θ̂)``, ``b̂' = −k₂ (z − θ̂)``:
+        its error obeys ``s² + k₁ s + k₂``, with ``k₂ = N_b / N_θ``,
+        ``k₁ = √(2 k₂ + (N_ω / N_θ)²)`` and ``N_θ = N_a / g`` (the accelerometer's tilt
+        noise density). A bias drifting at β rad/s² leaves a steady tilt error ``β / k₂``
+        and a bias lag ``k₁ β / k₂``.
+        """
+        n_theta = self.accel_noise_m_s2_rthz / self.gravity_m_s2
+        k2 = self.bias_drift_rad_s2_rthz / n_theta
+        k1 = math.sqrt(2.0 * k2 + (self.gyro_noise_rad_s_rthz / n_theta) ** 2)
+        return k1, k2
+
+    def steady_time_constants_s(self) -> tuple[float, float]:
+        """Time constants of the steady-state filter's error (s), fast then slow.
+
+        The roots of ``s² + k₁ s + k₂`` (:meth:`steady_gains`); with ``N_b = 0`` the bias is
+        not followed once learnt and the slow one is infinite.
+        """
+        k1, k2 = self.steady_gains()
+        rates = sorted((-r.real for r in np.roots([1.0, k1, k2])), reverse=True)
+        return tuple(math.inf if r <= 0 else float(1.0 / r) for r in rates)
+
+
+@dataclass(frozen=True)
+class KalmanEstimate(Estimate):
+    """The Kalman filter's output for one accepted sample (an :class:`Estimate` and more)."""
+
+    gyro_bias_rad_s: float   #: bias estimate b (rad/s)
+    roll_std_rad: float      #: standard deviation of the tilt (rad)
+    bias_std_rad_s: float    #: standard deviation of the bias (rad/s)
+    tilt_acc_rad_s2: float   #: θ̈ used in the rotation correction (rad/s²)
+
+
+class TiltKalmanFilter:
+    """Tilt and gyro bias from raw IMU samples in stamp order (see the module docstring).
+
+    Parameters
+    ----------
+    config : KalmanConfig, optional
+        May be replaced at any time through :attr:`config` (the state is kept).
+    """
+
+    def __init__(self, config: KalmanConfig | None = None):
+        self._config = config or KalmanConfig()
+        self._gate = SampleGate()
+        self.accepted = 0
+        self.reinitialisations = 0
+        #: Restarts of time (a stamp more than ``stamp_reset_s`` back), each a :meth:`reset`.
+        self.resets = 0
+        self._start()
+
+    def _start(self) -> None:
+        cfg = self._config
+        self._x = np.array([0.0, cfg.initial_gyro_bias_rad_s])
+        self._P = np.diag([cfg.initial_tilt_std_rad ** 2, cfg.initial_bias_std_rad_s ** 2])
+        self._initialised = False
+        self._t_ns: int | None = None
+        self._last_gyro_x: float | None = None
+        self._weight = 1.0
+
+    def reset(self) -> None:
+        """Forget the tilt, the bias and the last stamp (counts are kept)."""
+        self._start()
+
+    # --- settings and state -----------------------------------------------------------------
+
+    @property
+    def config(self) -> KalmanConfig:
+        """The settings; assigning a new :class:`KalmanConfig` keeps the state.
+
+        A changed ``initial_gyro_bias_rad_s`` or ``initial_bias_std_rad_s`` restarts the bias
+        estimate from them (the user knows better now).
+        """
+        return self._config
+
+    @config.setter
+    def config(self, config: KalmanConfig) -> None:
+        if not isinstance(config, KalmanConfig):
+            raise ValueError(f'config must be a KalmanConfig, got {type(config).__name__}')
+        old = self._config
+        self._config = config
+        if (config.initial_gyro_bias_rad_s, config.initial_bias_std_rad_s) != \
+                (old.initial_gyro_bias_rad_s, old.initial_bias_std_rad_s):
+            self._x[1] = config.initial_gyro_bias_rad_s
+            self._P[0, 1] = self._P[1, 0] = 0.0
+            self._P[1, 1] = config.initial_bias_std_rad_s ** 2
+
+    @property
+    def rejected(self) -> dict:
+        """Refused samples per reason."""
+        return self._gate.rejected
+
+    @property
+    def last_rejection(self) -> str:
+        """Why the most recent sample was refused ('' before any)."""
+        return self._gate.last_rejection
+
+    @last_rejection.setter
+    def last_rejection(self, message: str) -> None:
+        self._gate.last_rejection = str(message)
+
+    @property
+    def initialised(self) -> bool:
+        """True once a sample has set the tilt."""
+        return self._initialised
+
+    @property
+    def roll(self) -> float | None:
+        """Current tilt estimate (rad), None before the first sample."""
+        return float(self._x[0]) if self._initialised else None
+
+    @property
+    def gyro_bias_rad_s(self) -> float:
+        """Current gyro x bias estimate (rad/s)."""
+        return float(self._x[1])
+
+    @property
+    def roll_std_rad(self) -> float:
+        """Standard deviation of the tilt estimate (rad)."""
+        return math.sqrt(max(0.0, self._P[0, 0]))
+
+    @property
+    def bias_std_rad_s(self) -> float:
+        """Standard deviation of the bias estimate (rad/s)."""
+        return math.sqrt(max(0.0, self._P[1, 1]))
+
+    @property
+    def accel_weight(self) -> float:
+        """The adaptive weight of the latest update (0..1)."""
+        return self._weight
+
+    @property
+    def calibrated(self) -> bool:
+        """True once the bias is known to within ``calibrated_bias_std_rad_s``."""
+        return self._initialised and self.bias_std_rad_s <= self._config.calibrated_bias_std_rad_s
+
+    # --- the update ------------------------------------------------------------------------
+
+    def update(self, stamp_ns: int, accel, gyro) -> KalmanEstimate:
+        """Process one raw sample: accelerometer (m/s²) and gyro (rad/s) in the IMU frame.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            Sample time (ns); must be after the previous accepted sample's.
+        accel, gyro : array_like, shape (3,)
+
+        Returns
+        -------
+        KalmanEstimate
+
+        Raises
+        ------
+        RejectedSampleError
+            If the sample is refused (the state is untouched and the reason counted).
+        """
+        cfg = self._config
+        s = self._gate.check(stamp_ns, accel, gyro, self._t_ns,
+                             max_accel_m_s2=cfg.max_accel_m_s2,
+                             max_gyro_rad_s=cfg.max_gyro_rad_s, stamp_reset_s=cfg.stamp_reset_s)
+        if s.restart:
+            self.resets += 1   # time restarted (a looped replay): start again from here
+            self.reset()
+        gap = self._t_ns is not None and (s.stamp_ns - self._t_ns) * 1e-9 > cfg.max_gap_s
+        if not self._initialised or gap:
+            norm = float(np.linalg.norm(s.accel))
+            if abs(norm - cfg.gravity_m_s2) > INIT_ACCEL_TOLERANCE * cfg.gravity_m_s2:
+                self._gate.reject('accel_unusable',
+                                  f'cannot initialise the tilt from an accelerometer reading '
+                                  f'of {norm:.3g} m/s² (needs g ± {INIT_ACCEL_TOLERANCE:.0%})')
+            if gap:
+                self.reinitialisations += 1
+            return self._initialise(s.stamp_ns, s.accel, s.gyro)
+
+        dt = (s.stamp_ns - self._t_ns) * 1e-9
+        gyro_x = float(s.gyro[0])
+        tilt_acc = (gyro_x - self._last_gyro_x) / dt
+        # Trapezoidal rule: exact while the rate changes linearly over the interval.
+        self._predict(0.5 * (gyro_x + self._last_gyro_x), dt)
+        self._correct(s.accel, gyro_x - self._x[1], tilt_acc, dt)
+        self._t_ns = s.stamp_ns
+        self._last_gyro_x = gyro_x
+        self.accepted += 1
+        return self._estimate(gyro_x, tilt_acc)
+
+    def _initialise(self, t: int, a: np.ndarray, w: np.ndarray) -> KalmanEstimate:
+        cfg = self._config
+        gyro_x = float(w[0])
+        rate = gyro_x - self._x[1]
+        # No previous gyro reading: θ̈ unknown, taken as 0; the centripetal term is known.
+        self._x[0] = wrap_angle(gravity_tilt(a, rate, 0.0, cfg.imu_height_m))
+        self._P[0, 0] = cfg.initial_tilt_std_rad ** 2
+        self._P[0, 1] = self._P[1, 0] = 0.0
+        self._initialised = True
+        self._t_ns = t
+        self._last_gyro_x = gyro_x
+        self._weight = self._weight_of(a, rate, 0.0)
+        self.accepted += 1
+        return self._estimate(gyro_x, 0.0)
+
+    def _predict(self, gyro_x: float, dt: float) -> None:
+        cfg = self._config
+        self._x[0] = wrap_angle(self._x[0] + (gyro_x - self._x[1]) * dt)
+        F = np.array([[1.0, -dt], [0.0, 1.0]])
+        Q = np.diag([cfg.gyro_noise_rad_s_rthz ** 2 * dt, cfg.bias_drift_rad_s2_rthz ** 2 * dt])
+        self._P = F @ self._P @ F.T + Q
+
+    def _weight_of(self, a: np.ndarray, rate: float, tilt_acc: float) -> float:
+        cfg = self._config
+        if not cfg.adaptive_gain:
+            return 1.0
+        r = cfg.imu_height_m
+        gravity = np.array([a[1] + r * tilt_acc, a[2] + r * rate ** 2])
+        norm = math.hypot(float(a[0]), float(np.hypot(*gravity)))
+        return adaptive_weight(norm, cfg.gravity_m_s2, cfg.adaptive_full_trust_g,
+                               cfg.adaptive_no_trust_g)
+
+    def _correct(self, a: np.ndarray, rate: float, tilt_acc: float, dt: float) -> None:
+        cfg = self._config
+        self._weight = self._weight_of(a, rate, tilt_acc)
+        if self._weight <= 0.0:
+            return
+        z = gravity_tilt(a, rate, tilt_acc, cfg.imu_height_m)
+        r = (cfg.accel_noise_m_s2_rthz / cfg.gravity_m_s2) ** 2 / dt / self._weight ** 2
+        P = self._P
+        gain = P[:, 0] / (P[0, 0] + r)
+        self._x += gain * wrap_angle(z - self._x[0])
+        self._x[0] = wrap_angle(self._x[0])
+        P = P - np.outer(gain, P[0, :])
+        self._P = 0.5 * (P + P.T)   # keep it symmetric against rounding
+
+    def _estimate(self, gyro_x: float, tilt_acc: float) -> KalmanEstimate:
+        return KalmanEstimate(
+            stamp_ns=self._t_ns, roll=float(self._x[0]), roll_rate=gyro_x - float(self._x[1]),
+            calibrated=self.calibrated, accel_weight=self._weight,
+            gyro_bias_rad_s=float(self._x[1]), roll_std_rad=self.roll_std_rad,
+            bias_std_rad_s=self.bias_std_rad_s, tilt_acc_rad_s2=float(tilt_acc))
