@@ -129,6 +129,23 @@ def test_simulate_reports_finite_criteria_within_the_limit(rwbike, strategy):
     assert info['fell'] is False
 
 
+@pytest.mark.parametrize('estimator', ['kalman', 'complementary'])
+def test_simulate_with_imu_sensing_reports_the_true_criteria_and_the_estimator_error(
+        rwbike, estimator):
+    info = run_json(rwbike, 'simulate', '--sensing', 'imu', '--estimator', estimator,
+                    '--tilt-deg', '1', '--seed', '4', '--hold', '1.0')
+    assert info['sensing'] == 'imu' and info['control_ticks'] == 300
+    e = info['estimate']
+    assert e['estimator'] == estimator and e['hold_s'] == pytest.approx(1.0)
+    assert e['rejected_samples'] == 0
+    assert 0 < e['mean_abs_error_rad'] < e['max_abs_error_rad'] < 0.02
+    assert abs(e['gyro_bias_estimate_at_end_rad_s'] - 0.01) < 0.005  # the plant's 0.01
+    assert math.isfinite(info['criteria']['mae_rad']) and info['fell'] is False
+    ideal = run_json(rwbike, 'simulate', '--tilt-deg', '1')
+    assert ideal['estimate'] is None and ideal['sensing'] == 'ideal'
+    assert info['criteria']['mae_rad'] > ideal['criteria']['mae_rad']
+
+
 def test_simulate_says_when_the_bike_falls(rwbike):
     info = run_json(rwbike, 'simulate', '--tilt-deg', '10', '--duration', '1.5')
     assert info['fell'] is True and info['max_abs_tilt_rad'] > math.pi / 2
@@ -233,6 +250,13 @@ def test_paper_runs_match_rows_and_respect_the_limit(paper):
     (['simulate', '--strategy', 'lqr', '--solver', 'ipopt'], 'ipopt'),
     (['simulate', '--strategy', 'nmpc', '--solver', 'snopt'], 'snopt'),
     (['simulate', '--csv', '/nonexistent-dir/run.csv'], '/nonexistent-dir'),
+    (['simulate', '--sensing', 'gps'], 'gps'),
+    (['simulate', '--sensing', 'imu', '--estimator', 'ekf'], 'ekf'),
+    (['simulate', '--sensing', 'imu', '--hold', '-1'], '-1'),
+    (['simulate', '--sensing', 'imu', '--seed', '-3'], '-3'),
+    (['simulate', '--seed', '3'], '--seed applies to --sensing imu only'),
+    (['simulate', '--estimator', 'kalman', '--hold', '1'],
+     '--estimator, --hold apply to --sensing imu only'),
     (['paper', '--mae-window-s', '-1'], '-1'),
     (['paper', '--strategy', 'mpc'], 'mpc'),
 ])

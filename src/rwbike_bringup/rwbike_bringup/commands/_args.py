@@ -27,6 +27,26 @@ def positive_float(text: str) -> float:
     return value
 
 
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0."""
+    value = _number(text)
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
+    return value
+
+
+def seed(text: str) -> int:
+    """A noise seed: an integer in [0, 2**31 - 1] (the plant node's range)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'must be an integer in [0, 2147483647], got {text!r}') from None
+    if not 0 <= value <= 2 ** 31 - 1:
+        raise argparse.ArgumentTypeError(f'must be an integer in [0, 2147483647], got {text!r}')
+    return value
+
+
 def finite_float(text: str) -> float:
     """Any finite number."""
     value = _number(text)

@@ -2,7 +2,11 @@
 
 The run is :func:`rwbike_control.closed_loop.simulate`: nonlinear plant (RK4, 1 ms), the
 strategy at 100 Hz with its command held (zero-order hold) and saturated to ±12 V, from
-``[tilt, 0, 0, 0]``.
+``[tilt, 0, 0, 0]``. With ``--sensing imu`` it is
+:func:`rwbike_control.sensed_loop.simulate_sensed` instead: the strategy sees a tilt
+estimator's output (``--estimator``) fed by the simulated IMU (the plant node's noise, bias
+and mount height; ``--seed``) and the encoder, after the bike was held still for ``--hold``
+seconds; the criteria are those of the true tilt, and the estimator's error is reported.
 """
 
 from __future__ import annotations
@@ -16,9 +20,11 @@ import numpy as np
 from rwbike_bringup.commands import _args
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control import closed_loop
+from rwbike_control import closed_loop, sensed_loop
+from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
 from rwbike_control.strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_imu.estimators import ESTIMATORS
 
 #: Longest run the command accepts (s): a guard against typing 3000 for 3.
 MAX_DURATION_S = 600.0
@@ -35,7 +41,9 @@ def _duration(text: str) -> float:
 
 
 def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: str = 'paper',
-                   horizon: int = PAPER_HORIZON, solver: str | None = None):
+                   horizon: int = PAPER_HORIZON, solver: str | None = None,
+                   sensing: str = 'ideal', estimator: str = 'kalman', seed: int = 0,
+                   hold_s: float = sensed_loop.DEFAULT_HOLD_S):
     """Build the strategy and run the closed loop.
 
     Parameters
@@ -51,26 +59,60 @@ def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: st
         MPC horizon N (ignored by LQR).
     solver : {'sqp', 'ipopt'} or None
         NMPC solver (SQP with qrqp, or IPOPT); ``None`` is the strategy's default (SQP).
+    sensing : {'ideal', 'imu'}
+        The true state, or the estimator's with the simulated sensors.
+    estimator : str
+        Tilt estimator for imu sensing (:data:`rwbike_imu.estimators.ESTIMATORS`).
+    seed : int
+        Seed of the sensor noise (imu sensing).
+    hold_s : float
+        How long the bike is held before release (imu sensing, s).
 
     Returns
     -------
-    rwbike_control.closed_loop.Trajectory
+    rwbike_control.closed_loop.Trajectory or rwbike_control.sensed_loop.SensedRun
+        The trajectory (ideal sensing) or the sensed run, whose ``trajectory`` is the true
+        one (imu sensing).
     """
     config = StrategyConfig(preset=preset, horizon=horizon, dt_s=PAPER_DT_S,
                             voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
     options = {} if solver is None else {'solver': _args.NMPC_SOLVERS[solver]}
     controller = make_strategy(strategy, config, **options)
-    return closed_loop.simulate(
-        controller, closed_loop.initial_state(tilt_deg), duration_s=duration_s,
-        params=config.params, control_period_s=PAPER_DT_S, physics_step_s=PHYSICS_STEP_S,
-        voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
+    x0 = closed_loop.initial_state(tilt_deg)
+    timing = dict(duration_s=duration_s, params=config.params, control_period_s=PAPER_DT_S,
+                  physics_step_s=PHYSICS_STEP_S, voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
+    if sensing == 'ideal':
+        return closed_loop.simulate(controller, x0, **timing)
+    return sensed_loop.simulate_sensed(
+        controller, x0, sensing=sensing, estimator=estimator,
+        sensor_setup=sensed_loop.SensorSetup(noise_seed=seed), hold_s=hold_s, **timing)
 
 
-def summary(trajectory, args) -> dict:
+def estimate_summary(run) -> dict:
+    """The estimator's error over a sensed run (rad), for the report."""
+    error = run.tilt_error_rad[run.t_estimate_s >= 0]
+    end = run.t_estimate_s[-1]
+    return {
+        'estimator': run.estimator,
+        'hold_s': run.hold_s,
+        'mean_error_0_0.5s_rad': run.mean_tilt_error_rad(0.0, min(0.5, end)),
+        'mean_error_1_3s_rad': (run.mean_tilt_error_rad(1.0, 3.0) if end >= 1.0 else None),
+        'mean_abs_error_rad': float(np.mean(np.abs(error))),
+        'max_abs_error_rad': float(np.max(np.abs(error))),
+        'gyro_bias_estimate_at_release_rad_s': float(
+            run.gyro_bias_estimate_rad_s[np.flatnonzero(run.t_estimate_s >= 0)[0]]),
+        'gyro_bias_estimate_at_end_rad_s': float(run.gyro_bias_estimate_rad_s[-1]),
+        'rejected_samples': run.rejected_samples,
+    }
+
+
+def summary(trajectory, args, sensed=None) -> dict:
     """What ``rwbike simulate`` reports about a run (plain numbers)."""
     failures = int((~trajectory.success).sum())
     return {
         'strategy': args.strategy,
+        'sensing': args.sensing,
+        'estimate': None if sensed is None else estimate_summary(sensed),
         'preset': args.preset,
         'tilt_deg': args.tilt_deg,
         'duration_s': float(trajectory.t[-1]),
@@ -104,16 +146,23 @@ def run(args) -> int:
     if args.solver is not None and args.strategy != 'nmpc':
         raise ValueError(f'--solver {args.solver} applies to --strategy nmpc only, '
                          f'not to {args.strategy!r}')
+    if args.sensing == 'ideal' and args.imu_options:
+        raise ValueError(f'{", ".join(sorted(args.imu_options))} appl'
+                         f'{"ies" if len(args.imu_options) == 1 else "y"} to --sensing imu only')
     if args.csv is not None:
         _check_csv_target(args.csv, args.force)
-    trajectory = run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
-                                args.horizon, args.solver)
+    result = run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
+                            args.horizon, args.solver, args.sensing, args.estimator or 'kalman',
+                            args.seed or 0, sensed_loop.DEFAULT_HOLD_S if args.hold is None
+                            else args.hold)
+    sensed = None if args.sensing == 'ideal' else result
+    trajectory = result if sensed is None else sensed.trajectory
     if args.csv is not None:
         try:
             trajectory.to_csv(args.csv)
         except OSError as exc:
             raise CommandError(f'cannot write --csv {args.csv!r}: {exc.strerror}') from None
-    info = summary(trajectory, args)
+    info = summary(trajectory, args, sensed)
     if args.json:
         print_json(info)
         return 0
@@ -121,8 +170,10 @@ def run(args) -> int:
     settle = c['settling_time_s']
     settle_text = f'{settle:.3f}' if settle != float('inf') else 'not settled'
     extra = '' if args.strategy == 'lqr' else f', N = {args.horizon}'
+    sensing = ('ideal sensing' if sensed is None else
+               f'imu sensing, {sensed.estimator} estimator, held {sensed.hold_s:g} s')
     print(f'{args.strategy} from {args.tilt_deg:g} deg, {info["duration_s"]:g} s, preset '
-          f'{args.preset}{extra} (nonlinear plant, 100 Hz ZOH, +-12 V)')
+          f'{args.preset}{extra} (nonlinear plant, 100 Hz ZOH, +-12 V, {sensing})')
     print(format_table(['criterion', 'value'], [
         ['MAE (rad)', f'{c["mae_rad"]:.5f}'],
         ['max overshoot (rad)', f'{c["max_overshoot_rad"]:.5f}'],
@@ -131,11 +182,30 @@ def run(args) -> int:
         ['solver failures', f'{info["solver_failures"]} of {info["control_ticks"]}'],
         ['median solve (ms)', f'{1e3 * info["median_solve_time_s"]:.3f}'],
     ]))
+    if sensed is not None:
+        e = info['estimate']
+        late = e['mean_error_1_3s_rad']
+        print(format_table(['estimator error (estimate - truth)', 'value'], [
+            ['mean 0-0.5 s (rad)', f'{e["mean_error_0_0.5s_rad"]:+.5f}'],
+            ['mean 1-3 s (rad)', 'n/a' if late is None else f'{late:+.5f}'],
+            ['mean |error| (rad)', f'{e["mean_abs_error_rad"]:.5f}'],
+            ['gyro bias at release / end (rad/s)',
+             f'{e["gyro_bias_estimate_at_release_rad_s"]:.5f} / '
+             f'{e["gyro_bias_estimate_at_end_rad_s"]:.5f}'],
+        ]))
     if info['fell']:
         print(f'the bike fell: |tilt| reached {info["max_abs_tilt_rad"]:.3f} rad (> pi/2)')
     if args.csv is not None:
         print(f'trajectory written to {args.csv}')
     return 0
+
+
+class _ImuOption(argparse.Action):
+    """Stores the value and notes that an option of imu sensing was given."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        namespace.imu_options = getattr(namespace, 'imu_options', set()) | {option_string}
 
 
 def register(subparsers) -> None:
@@ -156,9 +226,21 @@ def register(subparsers) -> None:
                         help='MPC prediction horizon N (default: %(default)s)')
     parser.add_argument('--solver', choices=sorted(_args.NMPC_SOLVERS), default=None,
                         help='NMPC solver (nmpc only; default: the strategy\'s, SQP)')
+    parser.add_argument('--sensing', choices=SENSING_MODES[::-1], default='ideal',
+                        help='what the strategy sees: the true state, or a tilt estimator fed '
+                             'by the simulated IMU and the encoder (default: %(default)s)')
+    parser.add_argument('--estimator', choices=ESTIMATORS, default=None,
+                        action=_ImuOption, help='tilt estimator (imu sensing; default: kalman)')
+    parser.add_argument('--seed', type=_args.seed, default=None, action=_ImuOption,
+                        help='seed of the sensor noise (imu sensing; default: 0, the plant '
+                             'node\'s)')
+    parser.add_argument('--hold', type=_args.nonnegative_float, default=None,
+                        action=_ImuOption, metavar='S',
+                        help='seconds the bike is held still before release (imu sensing; '
+                             f'default: {sensed_loop.DEFAULT_HOLD_S:g})')
     parser.add_argument('--csv', metavar='FILE', default=None,
                         help='write the trajectory (1 ms samples) to FILE')
     parser.add_argument('--force', action='store_true',
                         help='overwrite the --csv file if it exists')
     _args.add_json(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, imu_options=set())
