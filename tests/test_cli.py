@@ -257,6 +257,8 @@ def test_paper_runs_match_rows_and_respect_the_limit(paper):
     (['simulate', '--seed', '3'], '--seed applies to --sensing imu only'),
     (['simulate', '--estimator', 'kalman', '--hold', '1'],
      '--estimator, --hold apply to --sensing imu only'),
+    (['layout', 'vlc'], 'vlc'),
+    (['layout', 'foxglove', '--namespace', '/bike1/'], '/bike1/'),
     (['paper', '--mae-window-s', '-1'], '-1'),
     (['paper', '--strategy', 'mpc'], 'mpc'),
 ])

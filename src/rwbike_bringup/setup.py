@@ -15,6 +15,8 @@ setup(
         (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
         (os.path.join('share', package_name, 'hook'), glob('hook/*.dsv')),
+        (os.path.join('share', package_name, 'layouts'),
+         glob('layouts/*.json') + glob('layouts/*.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

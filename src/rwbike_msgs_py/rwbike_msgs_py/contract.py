@@ -17,6 +17,9 @@ ESTIMATE_TOPIC = 'state/estimate'       # sensor_msgs/JointState, controller
 DISTURBANCE_TOPIC = 'disturbance/push'  # geometry_msgs/WrenchStamped, -> simulated plant
 DIAGNOSTICS_TOPIC = '/diagnostics'      # diagnostic_msgs/DiagnosticArray, every node
 CLOCK_TOPIC = '/clock'                  # rosgraph_msgs/Clock, simulated plant in lockstep
+#: rcl_interfaces/ParameterEvent, every node (ROS 2's own): each node's parameters when it
+#: declares them, and every change; a bag that has it knows how its nodes were set.
+PARAMETER_EVENTS_TOPIC = '/parameter_events'
 
 # Frames and joints (REP-103: x forward, y left, z up; the tilt is the roll about x).
 BASE_FRAME = 'base_link'
