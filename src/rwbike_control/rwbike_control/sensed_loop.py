@@ -136,9 +136,8 @@ class SensedRun:
 class _Recorder:
     """Collects the estimates and the truth of a run."""
 
-    def __init__(self, t0_ns: int, hold_tilt: float):
+    def __init__(self, t0_ns: int):
         self.t0_ns = t0_ns
-        self.hold_tilt = hold_tilt
         self.estimates: list[tuple] = []
         self.truth: dict[int, np.ndarray] = {}
         self.rejected = 0
@@ -180,7 +179,8 @@ def simulate_sensed(strategy: Strategy | str, x0, sensing: str = 'imu',
     sensor_setup : SensorSetup, optional
         The sensors; the plant node's defaults when omitted.
     hold_s : float, optional
-        How long the bike is held at ``x0`` before release (s), ≥ 0.
+        How long the bike is held at ``x0`` before release (s), ≥ 0; rounded to whole IMU
+        periods. Imu sensing only (the strategy does not act while the bike is held).
 
     Returns
     -------
@@ -197,7 +197,8 @@ def simulate_sensed(strategy: Strategy | str, x0, sensing: str = 'imu',
     sensing = check_sensing(sensing)
     run = prepare_run(strategy, x0, duration_s, params, control_period_s, physics_step_s,
                       voltage_limit_v)
-    if not (isinstance(hold_s, (int, float)) and math.isfinite(hold_s) and hold_s >= 0):
+    if isinstance(hold_s, bool) or not (isinstance(hold_s, (int, float))
+                                        and math.isfinite(hold_s) and hold_s >= 0):
         raise ValueError(f'hold_s must be a finite number >= 0, got {hold_s!r}')
     setup = sensor_setup or SensorSetup()
     filt = make_estimator(estimator, **(estimator_settings or {})) if sensing == 'imu' else None
@@ -214,7 +215,7 @@ def simulate_sensed(strategy: Strategy | str, x0, sensing: str = 'imu',
                          f'{setup.imu_rate_hz:g}) must be a whole number of physics steps '
                          f'({step_ns} ns): the truth is compared at every IMU sample')
     t0_ns = int(round(hold_s * 1e9 / imu_period_ns)) * imu_period_ns if filt else 0
-    rec = _Recorder(t0_ns, float(x0[0]))
+    rec = _Recorder(t0_ns)
     for stamp in range(0, t0_ns, imu_period_ns):   # held: a bike at rest at x0
         _feed(filt, rec, stamp, imu.sample(float(x0[0]), 0.0, 0.0), float(x0[0]))
 
