@@ -22,6 +22,9 @@ CLOCK_TOPIC = '/clock'                  # rosgraph_msgs/Clock, simulated plant i
 #: published on every change and False at start (latched: :data:`READY_QOS`). The plant
 #: (and a hardware driver) holds the bike until it has seen True and a command after it.
 CONTROLLER_READY_TOPIC = 'controller/ready'
+#: rcl_interfaces/ParameterEvent, every node (ROS 2's own): each node's parameters when it
+#: declares them, and every change; a bag that has it knows how its nodes were set.
+PARAMETER_EVENTS_TOPIC = '/parameter_events'
 
 # Frames and joints (REP-103: x forward, y left, z up; the tilt is the roll about x).
 BASE_FRAME = 'base_link'
