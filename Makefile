@@ -4,7 +4,8 @@ SHELL := /bin/bash
 STAMP := install/.rwbike-setup-done
 SETUP_INPUTS := requirements.txt colcon.meta scripts/setup.sh \
 	$(wildcard src/*/setup.py src/*/setup.cfg src/*/package.xml \
-	src/rwbike_bringup/config/*.yaml src/rwbike_bringup/launch/*.py)
+	src/rwbike_bringup/config/*.yaml src/rwbike_bringup/sweeps/*.yaml \
+	src/rwbike_bringup/launch/*.py)
 RUN := bash scripts/ws.sh
 
 .PHONY: setup test demo bench lint clean

@@ -1,4 +1,5 @@
-"""The ``rwbike`` command: model, design, simulate, paper, demo, analyze, compare, bag.
+"""The ``rwbike`` command: model, design, simulate, paper, demo, analyze, compare, bag,
+recoverable, sweep.
 
 Each subcommand lives in its own module of :mod:`rwbike_bringup.commands` with a
 ``register(subparsers)`` function that adds its parser and sets ``func``; ``func(args)``
@@ -14,7 +15,8 @@ import sys
 from rwbike_bringup.errors import CommandError
 
 #: Subcommand modules, in the order ``rwbike --help`` lists them.
-SUBCOMMANDS = ('model', 'design', 'simulate', 'paper', 'demo', 'analyze', 'compare', 'bag')
+SUBCOMMANDS = ('model', 'design', 'simulate', 'paper', 'demo', 'analyze', 'compare', 'bag',
+               'recoverable', 'sweep')
 
 
 def build_parser() -> argparse.ArgumentParser:

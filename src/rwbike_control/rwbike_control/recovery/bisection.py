@@ -1,0 +1,124 @@
+"""Bisection on a yes/no question about the initial tilt (pure, no ROS).
+
+Every recoverable-tilt figure of ``rwbike recoverable`` is the edge of a monotone
+predicate ("is the bike brought back from this tilt?") found by bisection. All of them
+bisect the same bracket with the same resolution by default, so they test the same
+dyadic points: when two predicates have their edges in the same order, their brackets
+are in the same order too, and "strategy ≤ physical limit" is checked exactly rather than
+up to a tolerance (docs/recoverability.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+#: Default resolution of a bisection (degrees).
+DEFAULT_RESOLUTION_DEG = 1e-4
+
+
+@dataclass(frozen=True)
+class Bracket:
+    """Where a predicate changes from true to false.
+
+    Attributes
+    ----------
+    lo : float
+        The largest value tested true (or the bracket's low end, assumed true).
+    hi : float
+        The smallest value tested false (or the bracket's high end, assumed false).
+    tests : int
+        How many values were tested.
+    lo_tested, hi_tested : bool
+        Whether ``lo`` / ``hi`` were tested (False: they are the bracket's ends, assumed).
+    history : tuple of (float, bool)
+        Each tested value and its answer, in order.
+    """
+
+    lo: float
+    hi: float
+    tests: int
+    lo_tested: bool = False
+    hi_tested: bool = False
+    history: tuple = field(default=(), compare=False)
+
+    @property
+    def width(self) -> float:
+        """``hi - lo``."""
+        return self.hi - self.lo
+
+    def as_dict(self) -> dict:
+        """Plain numbers for JSON."""
+        return {'lo': self.lo, 'hi': self.hi, 'tests': self.tests,
+                'lo_tested': self.lo_tested, 'hi_tested': self.hi_tested}
+
+
+def _check_bracket(lo: float, hi: float, resolution: float) -> tuple[float, float, float]:
+    values = []
+    for name, value in (('lo', lo), ('hi', hi), ('resolution', resolution)):
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f'{name} must be a number, got {value!r}') from None
+        if not math.isfinite(v):
+            raise ValueError(f'{name} must be finite, got {value!r}')
+        values.append(v)
+    lo, hi, resolution = values
+    if not lo < hi:
+        raise ValueError(f'the bracket must have lo < hi, got lo={lo}, hi={hi}')
+    if resolution <= 0:
+        raise ValueError(f'resolution must be > 0, got {resolution}')
+    return lo, hi, resolution
+
+
+def bisect(predicate: Callable[[float], bool], lo: float, hi: float,
+           resolution: float = DEFAULT_RESOLUTION_DEG, check_ends: bool = False) -> Bracket:
+    """The edge of a predicate that is true below it and false above it.
+
+    Parameters
+    ----------
+    predicate : callable
+        ``predicate(value) -> bool``; assumed true at ``lo`` and false at ``hi``.
+    lo, hi : float
+        The bracket, ``lo < hi``.
+    resolution : float
+        Stop when ``hi - lo <= resolution`` (> 0).
+    check_ends : bool
+        Test both ends first. If ``lo`` is false the result is ``Bracket(lo, lo)`` (the
+        edge is at or below ``lo``); if ``hi`` is true, ``Bracket(hi, hi)`` (at or above).
+
+    Returns
+    -------
+    Bracket
+        The values are tested at the midpoints of the bracket, so two bisections with the
+        same ``lo``, ``hi`` and ``resolution`` test the same points.
+
+    Raises
+    ------
+    ValueError
+        For a bracket that is not finite with ``lo < hi`` or a resolution <= 0.
+    """
+    lo, hi, resolution = _check_bracket(lo, hi, resolution)
+    history = []
+    lo_tested = hi_tested = False
+
+    def ask(value: float) -> bool:
+        answer = bool(predicate(value))
+        history.append((value, answer))
+        return answer
+
+    if check_ends:
+        if not ask(lo):
+            return Bracket(lo, lo, len(history), False, True, tuple(history))
+        lo_tested = True
+        if ask(hi):
+            return Bracket(hi, hi, len(history), True, False, tuple(history))
+        hi_tested = True
+    while hi - lo > resolution:
+        mid = 0.5 * (lo + hi)
+        if ask(mid):
+            lo, lo_tested = mid, True
+        else:
+            hi, hi_tested = mid, True
+    return Bracket(lo, hi, len(history), lo_tested, hi_tested, tuple(history))
