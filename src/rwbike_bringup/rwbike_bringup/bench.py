@@ -218,6 +218,9 @@ SECTIONS: list[BenchSection] = [
                  'latency and period jitter', 'rwbike_bringup.bench_ros:ros_section'),
     BenchSection('bags', 'recorder sustained rate, analysis time per recorded minute',
                  'rwbike_bringup.bench_ros:bags_section'),
+    BenchSection('sweep', 'the robustness sweep on 1 and 2 local workers and a 2-worker '
+                 'Dask cluster: speed-up, identical results.csv',
+                 'rwbike_bringup.bench_sweep:sweep_section'),
 ]
 
 

@@ -1093,8 +1093,8 @@ def _sensing_note(study: StudyResult) -> str:
         fell = [r.spec.strategy for r in imu_3 if r.outcome == 'fell']
         kept = [r.spec.strategy for r in imu_3 if r.status == 'ok' and r.outcome != 'fell']
         text = ('With IMU sensing from 3°, at the edge of what ±12 V can recover from '
-                '(DESIGN.md puts the physical limit at 3.45–3.6°), the estimation error of '
-                'the filter decides: ')
+                '(the physical limit from rest is 3.10°, `rwbike recoverable`), the '
+                'estimation error of the filter decides: ')
         parts = []
         if fell:
             parts.append(f'{", ".join(s.upper() for s in fell)} fell')

@@ -17,8 +17,8 @@ Rules
   sensing) must have delivered an accepted sample within ``stale_timeout_s`` (measured on
   arrival, on the node's clock). Otherwise the tick gives 0 V and ``FAULT`` with
   ``stale:<source>``. The fault clears by itself once the data is fresh again and
-  ``|tilt| <= recoverable_tilt_deg`` (the bike can still be caught: DESIGN.md puts the
-  physical limit at 3.45–3.6°).
+  ``|tilt| <= recoverable_tilt_deg`` (a bike beyond it is taken as lost; see the
+  attribute for how it compares with the physical limit, docs/recoverability.md).
 - **Bad samples.** A sample the node could not decode, or with non-finite or impossible
   values (see :func:`sample_problem`), or with a stamp that repeats or goes back a little,
   is dropped and counted as ``input_rejected:<source>:<reason>``. A jump *back in time*
@@ -262,7 +262,11 @@ class SupervisorConfig:
         start at up to 3°.
     recoverable_tilt_deg : float
         A fault clears by itself only while ``|tilt| <= recoverable_tilt_deg`` (°);
-        default 3.5° (the physical limit is 3.45–3.6°, DESIGN.md).
+        default 3.5°. Not the physical limit: from rest that is 3.10° (``rwbike
+        recoverable``), but a bike moving back towards upright is recoverable from further
+        out (the recoverable states are a strip around the stable manifold, not a tilt
+        band), and resuming control of a lost bike costs no more than the 0 V it gets
+        otherwise, so the threshold is kept generous (docs/recoverability.md).
     stale_timeout_s : float
         A required source whose last accepted sample arrived longer ago than this is
         stale (s).

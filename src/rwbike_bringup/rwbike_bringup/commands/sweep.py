@@ -24,7 +24,8 @@ from rwbike_bringup.sweep.table import LOST_FILE, RESULTS_FILE
 LOST_SHOWN = 10
 
 
-def _workers(text: str) -> int:
+def workers_arg(text: str) -> int:
+    """``--workers``: an integer from 1 to 256."""
     try:
         value = int(text)
     except ValueError:
@@ -34,7 +35,8 @@ def _workers(text: str) -> int:
     return value
 
 
-def _scheduler(text: str) -> str:
+def scheduler_arg(text: str) -> str:
+    """``--scheduler``: a Dask scheduler address (``tcp://host:port``)."""
     try:
         return check_scheduler_address(text)
     except ValueError as exc:
@@ -90,9 +92,9 @@ def register(subparsers) -> None:
     parser.add_argument('--out', default=None, metavar='DIR',
                         help='folder of the results (new or empty; or the same with --resume)')
     where = parser.add_mutually_exclusive_group()
-    where.add_argument('--workers', type=_workers, default=None,
+    where.add_argument('--workers', type=workers_arg, default=None,
                        help='local worker processes (default: one per CPU)')
-    where.add_argument('--scheduler', type=_scheduler, default=None, metavar='tcp://HOST:PORT',
+    where.add_argument('--scheduler', type=scheduler_arg, default=None, metavar='tcp://HOST:PORT',
                        help='run on the Dask cluster of this scheduler instead')
     parser.add_argument('--resume', action='store_true',
                         help='continue the sweep in --out: run only the cases it lacks')

@@ -102,22 +102,26 @@ class RestOcp:
         δ (s): the voltage is held over each period.
     substeps : int
         RK4 steps per period (≥ 1).
+    max_iter : int
+        IPOPT's iteration limit per solve (≥ 1); a solve that reaches it counts as not
+        recoverable.
     """
 
     def __init__(self, params: BikeParameters, voltage_limit_v: float = 12.0,
                  horizon_s: float = DEFAULT_HORIZON_S,
                  control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
-                 substeps: int = DEFAULT_SUBSTEPS):
+                 substeps: int = DEFAULT_SUBSTEPS, max_iter: int = MAX_ITER):
         if not isinstance(params, BikeParameters):
             raise ValueError(f'params must be BikeParameters, got {type(params).__name__}')
         self.params = params
         self.voltage_limit_v = check_positive(voltage_limit_v, 'voltage_limit_v')
         self.horizon_s = check_positive(horizon_s, 'horizon_s')
         self.control_period_s = check_positive(control_period_s, 'control_period_s')
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
-                or substeps < 1:
-            raise ValueError(f'substeps must be an integer >= 1, got {substeps!r}')
+        for name, value in (('substeps', substeps), ('max_iter', max_iter)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
         self.substeps = int(substeps)
+        self.max_iter = int(max_iter)
         periods = self.horizon_s / self.control_period_s
         self.periods = int(round(periods))
         if self.periods < 1 or abs(periods - self.periods) > 1e-6 * periods:
@@ -137,7 +141,7 @@ class RestOcp:
         nlp = {'x': ca.vertcat(ca.vec(X), ca.vec(U)), 'p': x0, 'f': ca.sumsqr(terminal),
                'g': g}
         options = {'print_time': False, 'error_on_fail': False,
-                   'ipopt': {'print_level': 0, 'sb': 'yes', 'max_iter': MAX_ITER,
+                   'ipopt': {'print_level': 0, 'sb': 'yes', 'max_iter': self.max_iter,
                              'tol': 1e-12, 'constr_viol_tol': 1e-10}}
         self._solver = ca.nlpsol('rest_ocp', 'ipopt', nlp, options)
         n_x = n * (N + 1)

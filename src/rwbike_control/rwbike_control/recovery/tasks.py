@@ -24,7 +24,13 @@ from rwbike_plant.model import BikeParameters, preset
 from ..strategies import STRATEGIES, Strategy, StrategyConfig, make_strategy
 from .bisection import DEFAULT_RESOLUTION_DEG, bisect
 from .closed import DEFAULT_DURATION_S, run_case
-from .physical import DEFAULT_HORIZON_S, RestOcp, static_tilt_bound_deg
+from .physical import (
+    DEFAULT_HORIZON_S,
+    DEFAULT_SUBSTEPS,
+    MAX_ITER,
+    RestOcp,
+    static_tilt_bound_deg,
+)
 
 #: Kinds of :class:`LimitTask`.
 KINDS = ('physical', 'strategy')
@@ -97,6 +103,8 @@ class LimitTask:
     delay_ticks : int
     horizon_s : float
         The rest problem's horizon (physical).
+    substeps, max_iter : int
+        The rest problem's RK4 steps per control period and IPOPT iteration limit.
     duration_s : float
         The closed-loop run's length (strategy).
     resolution_deg : float
@@ -116,6 +124,8 @@ class LimitTask:
     voltage_limit_v: float = 12.0
     delay_ticks: int = 0
     horizon_s: float = DEFAULT_HORIZON_S
+    substeps: int = DEFAULT_SUBSTEPS
+    max_iter: int = MAX_ITER
     duration_s: float = DEFAULT_DURATION_S
     resolution_deg: float = DEFAULT_RESOLUTION_DEG
     base: tuple = (0.0, 0.0, 0.0, 0.0)
@@ -184,12 +194,15 @@ def cached_strategy(name: str, controller: ModelSpec, voltage_limit_v: float) ->
     return cache[key]
 
 
-def cached_ocp(plant: ModelSpec, voltage_limit_v: float, horizon_s: float) -> RestOcp:
+def cached_ocp(plant: ModelSpec, voltage_limit_v: float, horizon_s: float,
+               substeps: int = DEFAULT_SUBSTEPS, max_iter: int = MAX_ITER) -> RestOcp:
     """The rest problem of ``plant``, built once per thread."""
-    key = ('ocp', plant, float(voltage_limit_v), float(horizon_s))
+    key = ('ocp', plant, float(voltage_limit_v), float(horizon_s), int(substeps),
+           int(max_iter))
     cache = _cache()
     if key not in cache:
-        cache[key] = RestOcp(plant.params(), voltage_limit_v, horizon_s, CONTROL_PERIOD_S)
+        cache[key] = RestOcp(plant.params(), voltage_limit_v, horizon_s, CONTROL_PERIOD_S,
+                             substeps, max_iter)
     return cache[key]
 
 
@@ -219,7 +232,8 @@ def run_limit_task(task: LimitTask) -> dict:
           else float(task.hi_deg))
     start = time.perf_counter()
     if task.kind == 'physical':
-        ocp = cached_ocp(task.plant, task.voltage_limit_v, task.horizon_s)
+        ocp = cached_ocp(task.plant, task.voltage_limit_v, task.horizon_s, task.substeps,
+                         task.max_iter)
 
         def predicate(tilt_deg: float) -> bool:
             return ocp.recoverable(_state(task.base, tilt_deg))

@@ -1,0 +1,231 @@
+"""How far the ROS loop recovers: lockstep runs of the real nodes, bisected on the tilt.
+
+:func:`lockstep_run` is the one place that starts the loop for this (today through
+:func:`rwbike_bringup.loop.prepare_loop`): the plant (``mode:=lockstep``), the controller
+and, for imu sensing, the filter, as installed executables. A probe node in this process
+listens to ``/diagnostics`` only, so it cannot stand in for the controller when the plant
+counts subscribers before it starts the run (``wait_for``). The plant reports its state
+every :data:`PLANT_DIAG_PERIOD_S` of wall time and at the end (``phase: finished``); the
+controller its counters. A run is *recovered* when the plant's reported ``|tilt|`` stays
+within the offline criterion's band (0.25°) over the run's last second and at its end, and
+the controller counted no fall. A run in which the controller computed a tick without its
+samples (``stale_ticks``) is not a clean lockstep run and is run again.
+
+:func:`ros_limit` bisects :func:`lockstep_run` over a bracket (near the offline figure, so
+that few runs are needed: each takes several seconds of wall time).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+
+from rwbike_bringup.bench_ros import Probe
+from rwbike_bringup.loop import prepare_loop
+from rwbike_control.recovery.bisection import Bracket, bisect
+from rwbike_control.recovery.closed import RecoveryCriterion
+from rwbike_msgs_py import contract, convert
+
+#: The plant's /diagnostics period in these runs (wall s; the node's smallest).
+PLANT_DIAG_PERIOD_S = 0.05
+#: Controller parameters: a tick may wait long for its samples on a loaded machine (as in
+#: the study), and reports often.
+CONTROLLER_PARAMS = {'lockstep_wait_timeout_s': 5.0, 'diagnostics_period_s': 0.2}
+#: Wall-clock limits (s): the whole run, and the controller's last report after the plant.
+RUN_TIMEOUT_S = 180.0
+LAST_REPORT_WAIT_S = 5.0
+#: Attempts per tilt when a run is not clean.
+ATTEMPTS = 3
+
+
+class RosLoopError(RuntimeError):
+    """A lockstep run could not be judged (a process failed, no report); says why."""
+
+
+@dataclass
+class LoopRun:
+    """One lockstep run of the ROS loop.
+
+    Attributes
+    ----------
+    recovered : bool
+    clean : bool
+        No tick was computed without its samples.
+    final_tilt_deg, max_abs_tilt_deg, tail_abs_tilt_deg : float
+        From the plant's reports: at the end, over the run, over its last second.
+    falls, stale_ticks, ticks : int
+        The controller's counters.
+    wall_s : float
+    """
+
+    recovered: bool = False
+    clean: bool = False
+    final_tilt_deg: float = math.nan
+    max_abs_tilt_deg: float = math.nan
+    tail_abs_tilt_deg: float = math.nan
+    falls: int = 0
+    stale_ticks: int = 0
+    ticks: int = 0
+    wall_s: float = 0.0
+    notes: list = field(default_factory=list)
+
+
+def _int(values: dict, key: str) -> int:
+    try:
+        return int(float(values.get(key, 0)))
+    except ValueError:
+        return 0
+
+
+def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
+                 duration_s: float, log_dir: Path,
+                 criterion: RecoveryCriterion | None = None) -> LoopRun:
+    """Run the ROS loop once in lockstep from ``tilt_deg`` at rest and judge it.
+
+    Parameters
+    ----------
+    probe : Probe
+        The observing node (its own rclpy context).
+    strategy : {'lqr', 'lmpc', 'nmpc'}
+    sensing : {'ideal', 'imu'}
+    tilt_deg, duration_s : float
+    log_dir : Path
+        Where each process's output goes.
+    criterion : RecoveryCriterion, optional
+
+    Raises
+    ------
+    RosLoopError
+        If the run does not end or the plant's final report never arrives.
+    """
+    criterion = RecoveryCriterion() if criterion is None else criterion
+    plant_reports: list[dict] = []
+    controller: dict = {}
+
+    def on_diag(msg, _info=None):
+        for status in msg.status:
+            values = convert.diagnostic_values(status)
+            if 'simulated plant' in status.name:
+                plant_reports.append(values)
+            elif 'control loop' in status.name:
+                controller.update(values)
+
+    qos = contract.DIAGNOSTICS_QOS
+    deep = type(qos)(history=qos.history, depth=1000, reliability=qos.reliability,
+                     durability=qos.durability)
+    probe.subscribe(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag, deep)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    loop = prepare_loop('lockstep', sensing, strategy, float(tilt_deg), float(duration_s),
+                        log_dir=log_dir,
+                        plant_params={'diagnostics_period_s': PLANT_DIAG_PERIOD_S},
+                        controller_params=CONTROLLER_PARAMS)
+    start = time.monotonic()
+    periods = int(round(duration_s / 0.01))
+    try:
+        loop.start()
+        ended = probe.spin_until(lambda: any(p.poll() is not None
+                                             for p in loop.processes.values()),
+                                 RUN_TIMEOUT_S)
+        probe.spin_until(lambda: any(r.get('phase') == 'finished' for r in plant_reports)
+                         and _int(controller, 'ticks') >= periods, LAST_REPORT_WAIT_S)
+    finally:
+        codes = loop.stop()
+        probe.unsubscribe_all()
+    run = LoopRun(wall_s=time.monotonic() - start)
+    finished = [r for r in plant_reports if r.get('phase') == 'finished']
+    if not ended or not finished:
+        tails = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-800:]}' for n in loop.processes)
+        raise RosLoopError(f'lockstep {strategy}/{sensing} from {tilt_deg:g} deg: '
+                           f'{"no final report of the plant" if ended else "did not end"} '
+                           f'(exit codes {codes}); the last lines of each process:\n{tails}')
+    try:
+        samples = [(float(r['elapsed_s']), float(r['tilt_rad'])) for r in plant_reports
+                   if r.get('phase') in ('running', 'finished') and 'tilt_rad' in r]
+    except (KeyError, ValueError) as exc:
+        raise RosLoopError(f'the plant\'s reports lack elapsed_s or tilt_rad ({exc})') from None
+    end = max(t for t, _ in samples)
+    tail = [abs(v) for t, v in samples if t >= end - criterion.window_s]
+    run.final_tilt_deg = math.degrees(float(finished[-1]['tilt_rad']))
+    run.max_abs_tilt_deg = math.degrees(max(abs(v) for _, v in samples))
+    run.tail_abs_tilt_deg = math.degrees(max(tail))
+    run.falls = _int(controller, 'falls')
+    run.stale_ticks = _int(controller, 'stale_ticks')
+    run.ticks = _int(controller, 'ticks')
+    run.clean = run.stale_ticks == 0 and run.ticks >= periods
+    run.recovered = (run.falls == 0 and run.max_abs_tilt_deg <= criterion.fall_tilt_deg
+                     and run.tail_abs_tilt_deg <= criterion.settle_tilt_deg)
+    return run
+
+
+@dataclass
+class RosLimit:
+    """The ROS loop's recoverable tilt for one strategy and sensing.
+
+    Attributes
+    ----------
+    bracket : Bracket
+    runs : list of (tilt_deg, LoopRun)
+    """
+
+    strategy: str
+    sensing: str
+    bracket: Bracket
+    runs: list
+
+    def as_dict(self) -> dict:
+        """Plain data for JSON."""
+        return {'strategy': self.strategy, 'sensing': self.sensing,
+                'recoverable_deg': self.bracket.lo, 'bracket_deg': [self.bracket.lo,
+                                                                     self.bracket.hi],
+                'lo_tested': self.bracket.lo_tested, 'hi_tested': self.bracket.hi_tested,
+                'runs': [{'tilt_deg': t, 'recovered': r.recovered, 'clean': r.clean,
+                          'final_tilt_deg': r.final_tilt_deg,
+                          'tail_abs_tilt_deg': r.tail_abs_tilt_deg,
+                          'max_abs_tilt_deg': r.max_abs_tilt_deg, 'falls': r.falls,
+                          'stale_ticks': r.stale_ticks, 'wall_s': r.wall_s}
+                         for t, r in self.runs]}
+
+
+def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
+              resolution_deg: float, duration_s: float, log_dir: Path,
+              progress=None) -> RosLimit:
+    """Bisect the ROS loop's recovery between ``lo_deg`` and ``hi_deg`` (both tested first).
+
+    ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` of this process are the runs'
+    (set them for isolation). ``progress(text)`` is told about each run.
+
+    Raises
+    ------
+    RosLoopError
+        When a tilt gives no clean run in :data:`ATTEMPTS` attempts, or a run fails.
+    """
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    probe = Probe('recoverable_probe')
+    runs: list = []
+
+    def recovers(tilt_deg: float) -> bool:
+        for attempt in range(ATTEMPTS):
+            folder = Path(log_dir) / f'{strategy}-{sensing}-{tilt_deg:.5f}-{attempt}'
+            run = lockstep_run(probe, strategy, sensing, tilt_deg, duration_s, folder)
+            if progress is not None:
+                progress(f'ROS lockstep {strategy}/{sensing} from {tilt_deg:.4f} deg: '
+                         f'{"recovered" if run.recovered else "not recovered"}'
+                         f'{"" if run.clean else " (not clean, again)"} '
+                         f'[{run.wall_s:.0f} s]')
+            if run.clean:
+                runs.append((tilt_deg, run))
+                return run.recovered
+        raise RosLoopError(f'no clean lockstep run of {strategy}/{sensing} from '
+                           f'{tilt_deg:g} deg in {ATTEMPTS} attempts (stale ticks: '
+                           f'{run.stale_ticks})')
+
+    try:
+        bracket = bisect(recovers, lo_deg, hi_deg, resolution_deg, check_ends=True)
+    finally:
+        probe.close()
+    return RosLimit(strategy, sensing, bracket, runs)
