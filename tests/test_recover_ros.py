@@ -27,9 +27,8 @@ def test_a_lockstep_run_is_judged_from_the_plant_reports(probe, tmp_path, tilt_d
                                                          recovered):
     run = lockstep_run(probe, 'lqr', 'ideal', tilt_deg, 3.0, tmp_path / 'logs')
     assert run.clean, run
-    assert run.ticks >= 300
     assert run.recovered is recovered, run
     if recovered:
-        assert abs(run.final_tilt_deg) < 0.25
-    else:
-        assert run.falls == 1 and abs(run.final_tilt_deg) > 25.0
+        assert run.ticks >= 300 and abs(run.final_tilt_deg) < 0.25
+    else:  # stopped once fallen
+        assert abs(run.final_tilt_deg) > 25.0 and run.notes

@@ -30,7 +30,8 @@ def report():
     rwbike = shutil.which('rwbike')
     assert rwbike, 'run the tests in the sourced workspace (bash scripts/ws.sh ...)'
     done = subprocess.run([rwbike, 'recoverable', '--preset', 'paper', '--json', '--quick',
-                           '--strategies', 'lqr'], capture_output=True, text=True,
+                           '--strategies', 'lqr', '--workers', '2'], capture_output=True,
+                          text=True,
                           timeout=900)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout)

@@ -24,7 +24,7 @@ from rwbike_bringup.sweep.table import LOST_FILE, RESULTS_FILE, WORKERS_FILE, re
 
 #: A small sweep: 12 short cases over the three strategies and both sensings.
 SMALL = {
-    'mode': 'grid', 'seed': 5, 'duration_s': 2.0, 'strategies': ['lqr', 'lmpc', 'nmpc'],
+    'mode': 'grid', 'seed': 5, 'duration_s': 3.0, 'strategies': ['lqr', 'lmpc', 'nmpc'],
     'sensing': ['ideal', 'imu'], 'initial_state': {'tilt_deg': [1.0, 3.05]},
     'model_errors': {'wheel_inertia_kgm2': 0.1},
 }

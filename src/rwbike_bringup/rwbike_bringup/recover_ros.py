@@ -8,7 +8,8 @@ counts subscribers before it starts the run (``wait_for``). The plant reports it
 every :data:`PLANT_DIAG_PERIOD_S` of wall time and at the end (``phase: finished``); the
 controller its counters. A run is *recovered* when the plant's reported ``|tilt|`` stays
 within the offline criterion's band (0.25°) over the run's last second and at its end, and
-the controller counted no fall. A run in which the controller computed a tick without its
+the controller counted no fall; a run is stopped as soon as a report shows the bike beyond
+the fall limit (25°). A run in which the controller computed a tick without its
 samples (``stale_ticks``) is not a clean lockstep run and is run again.
 
 :func:`ros_limit` bisects :func:`lockstep_run` over a bracket (near the offline figure, so
@@ -126,36 +127,49 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
                         controller_params=CONTROLLER_PARAMS)
     start = time.monotonic()
     periods = int(round(duration_s / 0.01))
+    fall_rad = math.radians(criterion.fall_tilt_deg)
+
+    def fallen() -> bool:
+        # Once fallen the run is decided; the model has no ground, so the bike would swing
+        # on beyond ±180°, whose samples the controller refuses (and lockstep then waits).
+        return any(abs(float(r['tilt_rad'])) > fall_rad for r in plant_reports
+                   if 'tilt_rad' in r)
+
     try:
         loop.start()
-        ended = probe.spin_until(lambda: any(p.poll() is not None
-                                             for p in loop.processes.values()),
+        ended = probe.spin_until(lambda: fallen() or any(p.poll() is not None
+                                                         for p in loop.processes.values()),
                                  RUN_TIMEOUT_S)
-        probe.spin_until(lambda: any(r.get('phase') == 'finished' for r in plant_reports)
-                         and _int(controller, 'ticks') >= periods, LAST_REPORT_WAIT_S)
+        if not fallen():
+            probe.spin_until(lambda: any(r.get('phase') == 'finished' for r in plant_reports)
+                             and _int(controller, 'ticks') >= periods, LAST_REPORT_WAIT_S)
     finally:
         codes = loop.stop()
         probe.unsubscribe_all()
-    run = LoopRun(wall_s=time.monotonic() - start)
+    run = LoopRun(wall_s=time.monotonic() - start, falls=_int(controller, 'falls'),
+                  stale_ticks=_int(controller, 'stale_ticks'), ticks=_int(controller, 'ticks'))
     finished = [r for r in plant_reports if r.get('phase') == 'finished']
-    if not ended or not finished:
-        tails = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-800:]}' for n in loop.processes)
-        raise RosLoopError(f'lockstep {strategy}/{sensing} from {tilt_deg:g} deg: '
-                           f'{"no final report of the plant" if ended else "did not end"} '
-                           f'(exit codes {codes}); the last lines of each process:\n{tails}')
     try:
         samples = [(float(r['elapsed_s']), float(r['tilt_rad'])) for r in plant_reports
                    if r.get('phase') in ('running', 'finished') and 'tilt_rad' in r]
     except (KeyError, ValueError) as exc:
         raise RosLoopError(f'the plant\'s reports lack elapsed_s or tilt_rad ({exc})') from None
+    if fallen():
+        run.final_tilt_deg = math.degrees(samples[-1][1])
+        run.max_abs_tilt_deg = math.degrees(max(abs(v) for _, v in samples))
+        run.clean = run.stale_ticks == 0
+        run.notes.append('stopped once the bike had fallen')
+        return run
+    if not ended or not finished:
+        tails = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-800:]}' for n in loop.processes)
+        raise RosLoopError(f'lockstep {strategy}/{sensing} from {tilt_deg:g} deg: '
+                           f'{"no final report of the plant" if ended else "did not end"} '
+                           f'(exit codes {codes}); the last lines of each process:\n{tails}')
     end = max(t for t, _ in samples)
     tail = [abs(v) for t, v in samples if t >= end - criterion.window_s]
     run.final_tilt_deg = math.degrees(float(finished[-1]['tilt_rad']))
     run.max_abs_tilt_deg = math.degrees(max(abs(v) for _, v in samples))
     run.tail_abs_tilt_deg = math.degrees(max(tail))
-    run.falls = _int(controller, 'falls')
-    run.stale_ticks = _int(controller, 'stale_ticks')
-    run.ticks = _int(controller, 'ticks')
     run.clean = run.stale_ticks == 0 and run.ticks >= periods
     run.recovered = (run.falls == 0 and run.max_abs_tilt_deg <= criterion.fall_tilt_deg
                      and run.tail_abs_tilt_deg <= criterion.settle_tilt_deg)

@@ -13,13 +13,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from rwbike_bringup import recover_ros, recoverability, recoverability_plots
 from rwbike_bringup.commands import _args
-from rwbike_bringup.commands.sweep import scheduler_arg, workers_arg
+from rwbike_bringup.commands.sweep import add_executor_options
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
 from rwbike_bringup.sweep.executor import make_executor
@@ -83,6 +85,21 @@ def ros_section(report: dict, strategy: str, sensings, log_dir: Path) -> dict:
     return out
 
 
+@contextmanager
+def _stdout_to_stderr():
+    """Send what native code prints to stdout (Fast DDS's errors) to stderr meanwhile, so
+    that ``--json`` output stays clean JSON."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def print_text(report: dict) -> None:
     """The report as text."""
     limit = report.get('physical_limit_deg')
@@ -143,7 +160,9 @@ def run(args) -> int:
         if args.ros_strategy not in report['strategies']:
             raise ValueError(f'--ros-strategy {args.ros_strategy} is not among --strategies')
         log_dir = Path(args.ros_logs or tempfile.mkdtemp(prefix='rwbike-recoverable-'))
-        report['ros_loop'] = ros_section(report, args.ros_strategy, SENSING_MODES, log_dir)
+        with _stdout_to_stderr():
+            report['ros_loop'] = ros_section(report, args.ros_strategy, SENSING_MODES,
+                                             log_dir)
         report['ros_loop']['logs'] = str(log_dir)
     if args.plot is not None:
         report['figures'] = [str(p) for p in recoverability_plots.draw(report, args.plot)]
@@ -185,11 +204,7 @@ def register(subparsers) -> None:
     parser.add_argument('--ros-logs', metavar='DIR', default=None,
                         help='where the ROS runs\' process logs go (default: a temporary '
                              'folder)')
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument('--workers', type=workers_arg, default=1,
-                       help='local worker processes (default: %(default)s)')
-    where.add_argument('--scheduler', type=scheduler_arg, default=None, metavar='tcp://HOST:PORT',
-                       help='run the bisections on this Dask cluster')
+    add_executor_options(parser, 1, 'bisections')
     parser.add_argument('--quick', action='store_true',
                         help='coarser bisections (1e-3 deg) and fewer region rows')
     _args.add_json(parser)

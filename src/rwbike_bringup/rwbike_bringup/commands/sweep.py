@@ -43,6 +43,17 @@ def scheduler_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def add_executor_options(parser, workers_default: int | None, what: str) -> None:
+    """``--workers N`` or ``--scheduler tcp://HOST:PORT`` (one of them): where ``what`` runs."""
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument('--workers', type=workers_arg, default=workers_default,
+                       help=f'local worker processes for the {what} (default: '
+                            f'{workers_default or "one per CPU"})')
+    where.add_argument('--scheduler', type=scheduler_arg, default=None,
+                       metavar='tcp://HOST:PORT',
+                       help=f'run the {what} on the Dask cluster of this scheduler instead')
+
+
 def run(args) -> int:
     """Run the sweep of the parsed arguments."""
     config = load(args.config)
@@ -91,11 +102,7 @@ def register(subparsers) -> None:
                                        '(robustness)')
     parser.add_argument('--out', default=None, metavar='DIR',
                         help='folder of the results (new or empty; or the same with --resume)')
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument('--workers', type=workers_arg, default=None,
-                       help='local worker processes (default: one per CPU)')
-    where.add_argument('--scheduler', type=scheduler_arg, default=None, metavar='tcp://HOST:PORT',
-                       help='run on the Dask cluster of this scheduler instead')
+    add_executor_options(parser, None, 'cases')
     parser.add_argument('--resume', action='store_true',
                         help='continue the sweep in --out: run only the cases it lacks')
     parser.add_argument('--no-plots', action='store_true', help='write results.csv only')

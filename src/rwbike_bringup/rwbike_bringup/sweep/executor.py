@@ -32,7 +32,7 @@ from urllib.parse import urlsplit
 ONE_THREAD_ENV = {'OMP_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1',
                   'MKL_NUM_THREADS': '1'}
 #: How long to wait for a Dask scheduler to answer (s).
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 #: Schemes of a Dask scheduler address.
 SCHEMES = ('tcp', 'tls')
 
