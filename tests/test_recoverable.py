@@ -78,7 +78,10 @@ def test_lqr_recovers_practically_all_of_it_and_never_more(report):
     assert lqr['fraction_of_limit'] >= 0.98
     assert lqr['not_above_limit'] is True
     assert lqr['recoverable_deg'] <= report['physical_limit_deg']
-    assert 0.9 <= lqr['imu_fraction_of_limit'] <= 1.0
+    # With IMU sensing the worse of the two directions is the figure.
+    both = lqr['imu_by_direction_deg']
+    assert lqr['imu_recoverable_deg'] == min(both['positive'], both['negative'])
+    assert 0.85 <= lqr['imu_fraction_of_limit'] <= 1.0
 
 
 def test_lqr_figure_matches_direct_closed_loop_runs(report):

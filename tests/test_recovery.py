@@ -111,6 +111,18 @@ def test_the_imu_loop_is_repeatable_and_noise_changes_it():
     assert first.estimate.shape == (100, 4)
 
 
+def test_a_held_start_lets_the_filter_start_from_the_true_tilt():
+    x0 = np.radians([2.0, 0.0, 0.0, 0.0])
+    quiet = dict(gyro_bias_rad_s=0.0, gyro_noise_std_rad_s=0.0, accel_noise_std_m_s2=0.0)
+    released = simulate_imu(make_strategy('lqr'), x0, 0.05, preset('paper'),
+                            sensors_setup=SensorSetup(**quiet))
+    held = simulate_imu(make_strategy('lqr'), x0, 0.05, preset('paper'),
+                        sensors_setup=SensorSetup(held_s=0.5, **quiet))
+    # Let go at once, the accelerometer also sees the frame's angular acceleration.
+    assert released.estimate[0, 0] == pytest.approx(0.43 * x0[0], rel=0.02)
+    assert held.estimate[0, 0] == pytest.approx(x0[0], rel=0.01)  # one 5 ms update
+
+
 def test_without_noise_or_bias_the_imu_loop_keeps_an_upright_bike_upright():
     quiet = SensorSetup(gyro_bias_rad_s=0.0, gyro_noise_std_rad_s=0.0,
                         accel_noise_std_m_s2=0.0)

@@ -184,16 +184,20 @@ class RosLimit:
     ----------
     bracket : Bracket
     runs : list of (tilt_deg, LoopRun)
+        The signed initial tilts.
+    direction : {1, -1}
     """
 
     strategy: str
     sensing: str
     bracket: Bracket
     runs: list
+    direction: int = 1
 
     def as_dict(self) -> dict:
         """Plain data for JSON."""
         return {'strategy': self.strategy, 'sensing': self.sensing,
+                'direction': self.direction,
                 'recoverable_deg': self.bracket.lo, 'bracket_deg': [self.bracket.lo,
                                                                      self.bracket.hi],
                 'lo_tested': self.bracket.lo_tested, 'hi_tested': self.bracket.hi_tested,
@@ -207,8 +211,10 @@ class RosLimit:
 
 def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
               resolution_deg: float, duration_s: float, log_dir: Path,
-              progress=None) -> RosLimit:
+              progress=None, direction: int = 1) -> RosLimit:
     """Bisect the ROS loop's recovery between ``lo_deg`` and ``hi_deg`` (both tested first).
+
+    The bisected value is the tilt's magnitude; ``direction`` (1 or -1) its sign.
 
     ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` of this process are the runs'
     (set them for isolation). ``progress(text)`` is told about each run.
@@ -224,15 +230,16 @@ def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
 
     def recovers(tilt_deg: float) -> bool:
         for attempt in range(ATTEMPTS):
-            folder = Path(log_dir) / f'{strategy}-{sensing}-{tilt_deg:.5f}-{attempt}'
-            run = lockstep_run(probe, strategy, sensing, tilt_deg, duration_s, folder)
+            tilt = direction * tilt_deg
+            folder = Path(log_dir) / f'{strategy}-{sensing}-{tilt:.5f}-{attempt}'
+            run = lockstep_run(probe, strategy, sensing, tilt, duration_s, folder)
             if progress is not None:
-                progress(f'ROS lockstep {strategy}/{sensing} from {tilt_deg:.4f} deg: '
+                progress(f'ROS lockstep {strategy}/{sensing} from {tilt:.4f} deg: '
                          f'{"recovered" if run.recovered else "not recovered"}'
                          f'{"" if run.clean else " (not clean, again)"} '
                          f'[{run.wall_s:.0f} s]')
             if run.clean:
-                runs.append((tilt_deg, run))
+                runs.append((tilt, run))
                 return run.recovered
         raise RosLoopError(f'no clean lockstep run of {strategy}/{sensing} from '
                            f'{tilt_deg:g} deg in {ATTEMPTS} attempts (stale ticks: '
@@ -242,4 +249,4 @@ def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
         bracket = bisect(recovers, lo_deg, hi_deg, resolution_deg, check_ends=True)
     finally:
         probe.close()
-    return RosLimit(strategy, sensing, bracket, runs)
+    return RosLimit(strategy, sensing, bracket, runs, direction)

@@ -7,7 +7,8 @@ are independent); :func:`report` turns the brackets into the report (the JSON of
 
 - ``physical``: the physical limit from rest (the rest problem, bisected).
 - ``strategies``: each strategy's recoverable tilt from rest in the offline closed loop,
-  ideal sensing (the headline figure) and offline IMU sensing, over the same bracket.
+  ideal sensing (the headline figure) and offline IMU sensing (tilted either way: the
+  smaller is the figure), over the same bracket.
 - ``delay``: each strategy's figure with 1..5 ticks of input delay.
 - ``regions``: regions of attraction over (tilt, tilt rate) and (tilt, wheel speed).
 - ``design``: the physical limit against supply voltage, gear ratio and wheel inertia.
@@ -87,11 +88,14 @@ def plan(settings: Settings) -> dict[str, LimitTask]:
                                       resolution_deg=s.resolution_deg, label='physical',
                                       **common)
     for name in s.strategies:
-        sensings = ('ideal', 'imu') if 'strategies' in s.sections else ()
-        for sensing in sensings:
-            label = f'strategy/{name}/{sensing}'
+        # Ideal sensing is symmetric (the model is odd); the IMU's gyro bias is not.
+        runs = ((('ideal', 1), ('imu', 1), ('imu', -1)) if 'strategies' in s.sections
+                else ())
+        for sensing, direction in runs:
+            label = f'strategy/{name}/{sensing}' + ('-' if direction < 0 else '')
             tasks[label] = LimitTask('strategy', strategy=name, sensing=sensing,
-                                     resolution_deg=s.resolution_deg, label=label, **common)
+                                     direction=direction, resolution_deg=s.resolution_deg,
+                                     label=label, **common)
         if 'delay' in s.sections:
             for ticks in DELAY_TICKS:
                 label = f'delay/{name}/{ticks}'
@@ -176,10 +180,14 @@ def report(settings: Settings, computed: Computed) -> dict:
     }
     for name in settings.strategies:
         entry = _figure(r.get(f'strategy/{name}/ideal'), physical) or {}
-        imu = _figure(r.get(f'strategy/{name}/imu'), physical)
-        if imu is not None:
-            entry['imu_recoverable_deg'] = imu['recoverable_deg']
-            entry['imu_fraction_of_limit'] = imu['fraction_of_limit']
+        both = {way: r[key]['lo_deg'] for way, key in
+                (('positive', f'strategy/{name}/imu'), ('negative', f'strategy/{name}/imu-'))
+                if key in r}
+        if both:
+            worst = min(both.values())
+            entry['imu_recoverable_deg'] = worst
+            entry['imu_fraction_of_limit'] = _fraction(worst, physical and physical['lo_deg'])
+            entry['imu_by_direction_deg'] = both
         if entry:
             out['strategies'][name] = entry
     if 'delay' in settings.sections:

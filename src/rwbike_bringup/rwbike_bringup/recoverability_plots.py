@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 #: Labels of the planes' second axis.
 PLANE_LABELS = {'tilt_rate': 'tilt rate (deg/s)', 'wheel_speed': 'wheel speed (rad/s)'}
+LINE_STYLES = ('-', '--', ':', '-.')
 DESIGN_LABELS = {'voltage_limit_v': 'supply voltage (V)', 'gear_ratio': 'gear ratio N_g',
                  'wheel_inertia_kgm2': 'wheel inertia I2 (kg m^2)'}
 
@@ -39,15 +40,16 @@ def region_figure(plane: str, data: dict, path: Path) -> Path:
     y = np.array(physical['values'])
     ax.fill_betweenx(y, _column(physical['lower_deg']), _column(physical['upper_deg']),
                      color='0.85', label='physically recoverable')
-    for name, region in data.items():
-        if name == 'physical':
-            continue
-        line, = ax.plot(_column(region['upper_deg']), y, label=name)
-        ax.plot(_column(region['lower_deg']), y, color=line.get_color())
+    others = [name for name in data if name != 'physical']
+    for i, name in enumerate(others):
+        # Styles and widths differ: boundaries that coincide stay visible.
+        style = {'linestyle': LINE_STYLES[i % len(LINE_STYLES)], 'linewidth': 3.0 - 0.8 * i}
+        line, = ax.plot(_column(data[name]['upper_deg']), y, label=name, **style)
+        ax.plot(_column(data[name]['lower_deg']), y, color=line.get_color(), **style)
     ax.set_xlabel('tilt (deg)')
     ax.set_ylabel(PLANE_LABELS[plane])
-    others = 'wheel at rest' if plane == 'tilt_rate' else 'tilt rate 0'
-    ax.set_title(f'Region of attraction (wheel angle 0, {others})')
+    rest = 'wheel at rest' if plane == 'tilt_rate' else 'tilt rate 0'
+    ax.set_title(f'Region of attraction (wheel angle 0, {rest})')
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)

@@ -68,19 +68,32 @@ def _pct(value) -> str:
 
 
 def ros_section(report: dict, strategy: str, sensings, log_dir: Path) -> dict:
-    """Bisect the ROS loop around the offline figures; the ``ros_loop`` entry."""
+    """Bisect the ROS loop around the offline figures; the ``ros_loop`` entry.
+
+    Ideal sensing is bisected with the bike tilted one way (the model is odd), IMU sensing
+    both ways (the gyro's bias is not); the smaller is the figure.
+    """
     entry = report['strategies'].get(strategy, {})
     out = {'strategy': strategy, 'duration_s': ROS_DURATION_S}
     limit = report.get('physical_limit_deg')
     for sensing in sensings:
-        key = 'recoverable_deg' if sensing == 'ideal' else 'imu_recoverable_deg'
-        centre = entry.get(key) or limit or 3.0
-        found = recover_ros.ros_limit(
-            strategy, sensing, centre - ROS_BRACKET_DEG, centre + ROS_BRACKET_DEG,
-            ROS_RESOLUTION_DEG, ROS_DURATION_S, log_dir,
-            progress=lambda text: print(text, file=sys.stderr))
-        data = found.as_dict()
-        data['fraction_of_limit'] = (data['recoverable_deg'] / limit) if limit else None
+        if sensing == 'ideal':
+            centres = {'positive': entry.get('recoverable_deg')}
+        else:
+            centres = dict(entry.get('imu_by_direction_deg', {}))
+        found = {}
+        for way, centre in centres.items():
+            centre = centre or limit or 3.0
+            found[way] = recover_ros.ros_limit(
+                strategy, sensing, centre - ROS_BRACKET_DEG, centre + ROS_BRACKET_DEG,
+                ROS_RESOLUTION_DEG, ROS_DURATION_S, log_dir,
+                progress=lambda text: print(text, file=sys.stderr),
+                direction=1 if way == 'positive' else -1).as_dict()
+        worst = min(found.values(), key=lambda d: d['recoverable_deg'])
+        data = {'recoverable_deg': worst['recoverable_deg'],
+                'bracket_deg': worst['bracket_deg'],
+                'fraction_of_limit': (worst['recoverable_deg'] / limit) if limit else None,
+                'by_direction': found}
         out[sensing] = data
     return out
 

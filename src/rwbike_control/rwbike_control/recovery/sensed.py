@@ -48,6 +48,12 @@ class SensorSetup:
     encoder_counts_per_rev : int
     filter_time_constant_s : float
         τ of the complementary filter (s).
+    held_s : float
+        The bike is held still at its initial state for this long before it is let go
+        (a start with a hand on the bike): the filter sees the IMU at rest meanwhile,
+        stamped before the run. 0 (today's loop): let go at once.
+    calibration_s : float
+        The filter's start-up calibration (``calibration_duration_s``); the loop's 0.
     """
 
     gyro_bias_rad_s: float = sensors.DEFAULT_GYRO_BIAS_RAD_S
@@ -55,6 +61,8 @@ class SensorSetup:
     accel_noise_std_m_s2: float = sensors.DEFAULT_ACCEL_NOISE_STD_M_S2
     encoder_counts_per_rev: int = sensors.DEFAULT_ENCODER_COUNTS_PER_REV
     filter_time_constant_s: float = FILTER_TIME_CONSTANT_S
+    held_s: float = 0.0
+    calibration_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -128,9 +136,15 @@ def simulate_imu(strategy: Strategy, x0, duration_s: float, params: BikeParamete
                      physics_step_s=physics_step_s, voltage_limit_v=voltage_limit_v)
     plant = LockstepPlant(core, control_period_s, duration_s)
     estimator = ComplementaryFilter(FilterConfig(
-        calibration_duration_s=0.0, time_constant_s=setup.filter_time_constant_s,
-        gravity_m_s2=params.gravity_m_s2))
+        calibration_duration_s=setup.calibration_s,
+        time_constant_s=setup.filter_time_constant_s, gravity_m_s2=params.gravity_m_s2))
     latest = {}
+    # Held still: the IMU at rest at the initial tilt, before the run's first sample.
+    period_ns = int(round(1e9 / IMU_RATE_HZ))
+    held = int(round(setup.held_s * IMU_RATE_HZ))
+    for k in range(held, 0, -1):
+        sample = imu.sample(x0[0], 0.0, 0.0)
+        estimator.update(START_NS - k * period_ns, sample.accel, sample.gyro)
 
     def take(samples: Samples) -> None:
         if samples.imu is not None:

@@ -111,6 +111,9 @@ class LimitTask:
     base : tuple of 4 floats
         ``(ignored, tilt_rate, wheel_angle, wheel_speed)`` of the initial states.
     lo_deg, hi_deg : float or None
+    direction : {1, -1}
+        The sign of the tilt: the bisected magnitude is tilted this way (with IMU sensing
+        the two directions differ: the gyro's bias is not symmetric).
     noise_seed : int
     label : str
         What the result is for (the caller's key).
@@ -131,12 +134,15 @@ class LimitTask:
     base: tuple = (0.0, 0.0, 0.0, 0.0)
     lo_deg: float | None = None
     hi_deg: float | None = None
+    direction: int = 1
     noise_seed: int = 0
     label: str = ''
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f'unknown task kind {self.kind!r}; allowed: {list(KINDS)}')
+        if self.direction not in (1, -1):
+            raise ValueError(f'direction must be 1 or -1, got {self.direction!r}')
         if self.kind == 'strategy' and self.strategy not in STRATEGIES:
             raise ValueError(f'unknown strategy {self.strategy!r}; allowed: {list(STRATEGIES)}')
 
@@ -213,8 +219,10 @@ def solvers_built() -> int:
 
 # --- running the tasks ---------------------------------------------------------------------
 
-def _state(base: tuple, tilt_deg: float) -> np.ndarray:
-    return np.array([math.radians(tilt_deg), base[1], base[2], base[3]], dtype=float)
+def _state(task: LimitTask, tilt_deg: float) -> np.ndarray:
+    base = task.base
+    return np.array([math.radians(task.direction * tilt_deg), base[1], base[2], base[3]],
+                    dtype=float)
 
 
 def run_limit_task(task: LimitTask) -> dict:
@@ -236,13 +244,13 @@ def run_limit_task(task: LimitTask) -> dict:
                          task.max_iter)
 
         def predicate(tilt_deg: float) -> bool:
-            return ocp.recoverable(_state(task.base, tilt_deg))
+            return ocp.recoverable(_state(task, tilt_deg))
     else:
         strategy = cached_strategy(task.strategy, task.controller or task.plant,
                                    task.voltage_limit_v)
 
         def predicate(tilt_deg: float) -> bool:
-            return run_case(strategy, _state(task.base, tilt_deg), plant, task.sensing,
+            return run_case(strategy, _state(task, tilt_deg), plant, task.sensing,
                             task.duration_s, task.voltage_limit_v, task.delay_ticks,
                             task.noise_seed).recovered
     check_ends = task.lo_deg is not None
