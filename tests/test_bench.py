@@ -67,7 +67,8 @@ def test_text_output_names_what_was_measured():
 
 
 @pytest.mark.parametrize('args,match', [
-    (('--only', 'core,foo'), r"unknown section\(s\) \['foo'\]; allowed: \['core', 'ros', 'bags'\]"),
+    (('--only', 'core,foo'),
+     r"unknown section\(s\) \['foo'\]; allowed: \['core', 'ros', 'bags', 'sweep'\]"),
     (('--only', ','), 'needs section names separated by commas'),
     (('--lockstep-duration-s', 'nan'), "must be a number of seconds from 0.5 to 600, got 'nan'"),
     (('--realtime-duration-s', '0.1'), "must be a number of seconds from 0.5 to 600, got '0.1'"),

@@ -70,6 +70,11 @@ def test_two_local_workers_give_the_same_table(reference, tmp_path):
     config_file, text = reference
     with LocalExecutor(2) as executor:
         result = run_sweep(load(str(config_file)), tmp_path / 'two', executor, plot=False)
+        # One BLAS thread per worker: any module-level function runs there, os.getenv too.
+        seen = {}
+        executor.run(os.getenv, [(0, 'OPENBLAS_NUM_THREADS'), (1, 'OMP_NUM_THREADS')],
+                     seen.__setitem__, seen.__setitem__)
+    assert seen == {0: '1', 1: '1'}
     assert result.complete
     assert (tmp_path / 'two' / RESULTS_FILE).read_text() == text
 

@@ -271,7 +271,3 @@ def run_case_task(case: CaseTask) -> dict:
             'final_wheel_speed_rad_s': run.final_wheel_speed_rad_s,
             'max_abs_voltage_v': run.max_abs_voltage_v, 'solver_failures': run.failures}
 
-
-def describe(task) -> dict:
-    """A task as plain data (for logs and reports)."""
-    return dataclasses.asdict(task)
