@@ -83,7 +83,7 @@ def test_a_dask_cluster_with_two_workers_gives_the_same_table(reference, tmp_pat
     from distributed import LocalCluster
 
     config_file, text = reference
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host='127.0.0.1',
                       dashboard_address=None) as cluster:
         with DaskExecutor(cluster.scheduler_address) as executor:
             assert executor.workers == 2
@@ -197,11 +197,25 @@ def _workers_file(folder):
         return {}
 
 
-def _journal_lines(folder) -> int:
+def _held(folder, pid: int):
+    """``(case,)`` the sweep says worker ``pid`` holds, or None."""
+    case = _workers_file(folder).get(str(pid))
+    return None if case is None else (case,)
+
+
+def _journal(folder) -> set:
+    """The cases in the journal (a line being written is skipped)."""
     try:
-        return len((folder / 'journal.jsonl').read_text().splitlines())
+        lines = (folder / 'journal.jsonl').read_text().splitlines()
     except OSError:
-        return 0
+        return set()
+    cases = set()
+    for line in lines:
+        try:
+            cases.add(json.loads(line)['case'])
+        except ValueError:
+            pass
+    return cases
 
 
 def _alive(pid: int) -> bool:
@@ -222,17 +236,20 @@ def test_a_killed_worker_loses_only_its_case_and_resume_runs_just_it(reference, 
     sweep = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = None
     try:
-        # Freeze a worker once it has a case. Once the other worker has finished a case
-        # after that, the sweep has read whatever the frozen one had sent before it froze
-        # and given it the next case: the case it holds now it cannot finish.
+        # Freeze a worker once it has a case. What the sweep says it holds may be a case it
+        # finished just before it froze (its answer not read yet), so watch until two more
+        # cases are finished by the other worker: by then the sweep has read everything the
+        # frozen one had sent, and a case still held is one it can never finish.
         pid = int(_poll(lambda: next((p for p, c in _workers_file(out).items()
                                       if c is not None), None), 'a worker with a case'))
         victim = pid
         os.kill(pid, signal.SIGSTOP)
-        finished = _journal_lines(out)
-        _poll(lambda: _journal_lines(out) > finished, 'a case finished by the other worker')
-        case = _workers_file(out)[str(pid)]
-        assert case is not None
+        while True:
+            (case,) = _poll(lambda: _held(out, pid), 'a case for the frozen worker')
+            target = len(_journal(out)) + 2
+            _poll(lambda n=target: len(_journal(out)) >= n, 'two more finished cases')
+            if _held(out, pid) == (case,) and case not in _journal(out):
+                break
         os.kill(pid, signal.SIGKILL)
         _, err = sweep.communicate(timeout=WAIT_S)
     finally:
@@ -254,4 +271,4 @@ def test_a_killed_worker_loses_only_its_case_and_resume_runs_just_it(reference, 
     assert code == 0
     assert (out / RESULTS_FILE).read_text() == text
     assert not (out / LOST_FILE).exists()
-    assert sum(1 for _ in open(out / 'journal.jsonl')) == 12
+    assert _journal(out) == set(range(12))

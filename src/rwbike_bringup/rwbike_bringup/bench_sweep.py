@@ -36,8 +36,12 @@ def _run(config, folder: Path, make) -> dict:
             'lost': len(result.lost), 'table': (folder / RESULTS_FILE).read_bytes()}
 
 
-def sweep_section(options) -> Section:
-    """Run the robustness sweep on 1 and 2 local workers and a 2-worker Dask cluster."""
+def sweep_section(options) -> list:
+    """Run the robustness sweep on 1 and 2 local workers and a 2-worker Dask cluster.
+
+    Returns a list with one :class:`rwbike_bringup.bench.Section` (a list, because under
+    ``python -m rwbike_bringup.bench`` that module's own ``Section`` is another class).
+    """
     from distributed import LocalCluster
 
     config = load('robustness')
@@ -63,6 +67,6 @@ def sweep_section(options) -> Section:
              f'each); wall_s is the cases only, startup_s starting the workers.',
              'speedup_vs_1: 1-worker wall_s / this wall_s, same run; the issue asks for '
              '>= 1.6 with 2 workers on 2 cores.']
-    return Section(name='sweep', title='sweep: the robustness example on 1 and 2 workers',
-                   columns=['item', 'cases', 'wall_s', 'speedup_vs_1', 'startup_s', 'lost',
-                            'same_results_csv'], rows=rows, notes=notes)
+    return [Section(name='sweep', title='sweep: the robustness example on 1 and 2 workers',
+                    columns=['item', 'cases', 'wall_s', 'speedup_vs_1', 'startup_s', 'lost',
+                             'same_results_csv'], rows=rows, notes=notes)]

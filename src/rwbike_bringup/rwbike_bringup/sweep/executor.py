@@ -149,7 +149,9 @@ class LocalExecutor(Executor):
         pending = deque(tasks)
         idle = [w for w in self._pool if w.process.is_alive()]
         busy: list[_Worker] = []
+        reports: list[tuple] = []   # (callback, task_id, value), called after dispatching
         while pending or busy:
+            # Hand out work first, report after: a worker never waits for the callbacks.
             while pending and idle:
                 worker = idle.pop(0)
                 task_id, task = pending.popleft()
@@ -162,7 +164,10 @@ class LocalExecutor(Executor):
                 worker.task_id = task_id
                 busy.append(worker)
                 if on_assign is not None:
-                    on_assign(task_id, worker.pid)
+                    reports.append((on_assign, task_id, worker.pid))
+            for callback, task_id, value in reports:
+                callback(task_id, value)
+            reports = []
             if not busy:
                 for task_id, _ in pending:
                     on_lost(task_id, 'no worker left (every worker process died)')
@@ -170,8 +175,8 @@ class LocalExecutor(Executor):
             waitables = [w.conn for w in busy] + [w.process.sentinel for w in busy]
             ready = set(multiprocessing.connection.wait(waitables))
             for worker in list(busy):
-                if worker.conn in ready or (worker.process.sentinel in ready
-                                            and worker.conn.poll()):
+                died = worker.process.sentinel in ready
+                if worker.conn in ready or (died and worker.conn.poll()):
                     try:
                         task_id, ok, value = worker.conn.recv()
                     except (EOFError, OSError):
@@ -179,16 +184,18 @@ class LocalExecutor(Executor):
                     if ok is not None:
                         busy.remove(worker)
                         worker.task_id = None
-                        (on_done if ok else on_lost)(task_id, value)
+                        reports.append((on_done if ok else on_lost, task_id, value))
                         if worker.process.is_alive():
                             idle.append(worker)
                         else:
                             self._pool.remove(worker)
                         continue
-                if worker.process.sentinel in ready or not worker.process.is_alive():
+                if died or not worker.process.is_alive():
                     busy.remove(worker)
                     self._pool.remove(worker)
-                    on_lost(worker.task_id, worker.death())
+                    reports.append((on_lost, worker.task_id, worker.death()))
+        for callback, task_id, value in reports:
+            callback(task_id, value)
 
     def close(self) -> None:
         for worker in self._pool:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 
 from .config import Case, SweepConfig
@@ -122,11 +121,9 @@ class SweepFolder:
         return results
 
     def record(self, index: int, result: dict) -> None:
-        """Add a finished case to the journal (flushed at once)."""
+        """Add a finished case to the journal (written at once: a killed sweep keeps it)."""
         with open(self.path / JOURNAL_FILE, 'a') as handle:
             handle.write(json.dumps({'case': index, 'result': result}) + '\n')
-            handle.flush()
-            os.fsync(handle.fileno())
 
     def write_results(self, cases: list[Case]) -> Path:
         """Write ``results.csv`` from the journal: one row per finished case, case order."""
