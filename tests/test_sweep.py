@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from rwbike_bringup import cli
+from rwbike_bringup.sweep import plots
 from rwbike_bringup.sweep.config import ConfigError, build_cases, case_count, load, parse
 from rwbike_bringup.sweep.executor import DaskExecutor, LocalExecutor, check_scheduler_address
 from rwbike_bringup.sweep.runner import run_sweep
@@ -94,6 +95,19 @@ def test_a_dask_cluster_with_two_workers_gives_the_same_table(reference, tmp_pat
                                plot=False)
     assert result.complete
     assert (tmp_path / 'dask' / RESULTS_FILE).read_text() == text
+
+
+def test_there_is_a_figure_per_varying_axis(tmp_path):
+    config = parse({'mode': 'monte_carlo', 'samples': 12, 'strategies': ['lqr', 'nmpc'],
+                    'initial_state': {'tilt_deg': {'min': 1.0, 'max': 3.0}},
+                    'model_errors': {'bike_mass_kg': [-0.2, 0.2], 'gear_ratio': 0.1}})
+    cases = build_cases(config)
+    # Outcomes made up for the drawing only: every other case recovered.
+    results = {c.index: {'outcome': 'recovered' if c.index % 2 else 'fell'} for c in cases}
+    paths = plots.draw(config, cases, results, tmp_path)
+    assert [p.name for p in paths] == ['recovery_rate.png', 'recovered_vs_tilt_deg.png',
+                                       'recovered_vs_error_bike_mass_kg.png']
+    assert all(p.stat().st_size > 1000 for p in paths)
 
 
 def test_the_bundled_robustness_example_has_100_cases_over_three_strategies():

@@ -87,4 +87,4 @@ def draw(config: SweepConfig, cases: list[Case], results: dict[int, dict],
         fig.tight_layout()
         paths.append(folder / f'recovered_vs_{column}.png')
         fig.savefig(paths[-1], dpi=110)
-        return paths
+    return paths
