@@ -76,7 +76,8 @@ def test_core_rows_can_be_chosen_and_lqr_is_always_there():
 
 
 @pytest.mark.parametrize('args,match', [
-    (('--only', 'core,foo'), r"unknown section\(s\) \['foo'\]; allowed: \['core', 'ros', 'bags'\]"),
+    (('--only', 'core,foo'),
+     r"unknown section\(s\) \['foo'\]; allowed: \['core', 'ros', 'bags', 'sweep'\]"),
     (('--only', ','), 'needs section names separated by commas'),
     (('--lockstep-duration-s', 'nan'), "must be a number of seconds from 0.5 to 600, got 'nan'"),
     (('--realtime-duration-s', '0.1'), "must be a number of seconds from 0.5 to 600, got '0.1'"),
