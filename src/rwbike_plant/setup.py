@@ -20,6 +20,8 @@ setup(
     entry_points={
         'console_scripts': [
             'sim = rwbike_plant.sim_node:main',
+            'driver = rwbike_plant.driver_node:main',
+            'fake_mcu = rwbike_plant.fake_mcu:main',
         ],
     },
 )

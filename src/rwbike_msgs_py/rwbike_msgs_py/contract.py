@@ -12,6 +12,7 @@ IMU_RAW_TOPIC = 'imu/data_raw'          # sensor_msgs/Imu, plant/driver -> filte
 IMU_TOPIC = 'imu/data'                  # sensor_msgs/Imu, filter -> controller
 WHEEL_TOPIC = 'wheel/joint_states'      # sensor_msgs/JointState, plant/driver -> controller
 VOLTAGE_TOPIC = 'motor/voltage_cmd'     # std_msgs/Float64, controller -> plant/driver
+CONTROLLER_READY_TOPIC = 'controller/ready'  # std_msgs/Bool, controller -> plant/driver
 TRUE_STATE_TOPIC = 'state/true'         # sensor_msgs/JointState, simulated plant
 ESTIMATE_TOPIC = 'state/estimate'       # sensor_msgs/JointState, controller
 DISTURBANCE_TOPIC = 'disturbance/push'  # geometry_msgs/WrenchStamped, -> simulated plant
@@ -37,6 +38,7 @@ DIAG_KEY_FAULT = 'fault'
 PLANT_NODE = 'plant'
 FILTER_NODE = 'imu_filter'
 CONTROLLER_NODE = 'controller'
+DRIVER_NODE = 'driver'
 
 #: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
 #: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable. The depth is
@@ -66,4 +68,12 @@ DIAGNOSTICS_QOS = QoSProfile(
     depth=10,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
+)
+#: Readiness (controller/ready): the latest value only, kept for a subscriber that comes
+#: later.
+READY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
