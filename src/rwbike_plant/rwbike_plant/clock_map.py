@@ -18,7 +18,10 @@ cannot be told apart from a constant clock offset by one-way timing, docs/protoc
 - ``rate`` is the least-squares slope through those minima over the last ``window_s``
   (the drift, clipped to ``±max_drift_ppm``; the nominal rate until two bins ``min_fit_s``
   apart exist), ``offset`` puts the line under every minimum of the window;
-- a stamp is never later than its arrival and always later than the stamp before it.
+- samples of one MCU instant (the IMU and the encoder) get one stamp;
+- a stamp is always later than the stamp before it and never later than its arrival,
+  unless the stamp before it already was (a sample that came late before the envelope was
+  known: increasing stamps come first, a filter refuses anything else).
 """
 
 from __future__ import annotations
@@ -114,6 +117,7 @@ class ClockMapper:
         self.rate = NOMINAL_NS_PER_US
         self._offset: float | None = None
         self._last_stamp: int | None = None
+        self._last_mcu_us: int | None = None
         # Times relative to the first sample, so that the float arithmetic stays exact to
         # well under a microsecond (epoch nanoseconds do not fit a float's 53 bits).
         self._base: tuple[int, int] | None = None   # (mcu_us, host_ns)
@@ -136,6 +140,9 @@ class ClockMapper:
         if mcu_us is None:
             self.reset()
             mcu_us = self._clock.unwrap(raw_us)
+        if self._last_stamp is not None and mcu_us == self._last_mcu_us:
+            return self._last_stamp   # two streams sampled at one instant: one stamp
+        self._last_mcu_us = mcu_us
         if self._base is None:
             self._base = (mcu_us, arrival_ns)
         m, h = mcu_us - self._base[0], arrival_ns - self._base[1]

@@ -131,6 +131,9 @@ class FakeMcu:
         ``frame_log(fate, seq, message)`` for every sample frame sent, with ``fate``
         ``sent``, ``dropped`` or ``corrupted`` (tests check what the host published
         against it).
+    sample_log : callable, optional
+        ``sample_log(samples)`` with every :class:`~rwbike_plant.plant_core.Samples` in SI
+        units before they are turned into counts: what the simulated plant would publish.
     """
 
     def __init__(self, params: BikeParameters, initial_state, boot_ns: int, *,
@@ -140,7 +143,8 @@ class FakeMcu:
                  truth_rate_hz: float = 100.0, physics_step_s: float = 0.001,
                  clock_drift_ppm: float = 0.0, clock_start_us: int = 0,
                  faults: FaultPlan | None = None,
-                 frame_log: Callable[[str, int, object], None] | None = None):
+                 frame_log: Callable[[str, int, object], None] | None = None,
+                 sample_log: Callable[[Samples], None] | None = None):
         if not (math.isfinite(supply_v) and supply_v > 0):
             raise ValueError(f'supply_v must be a finite number > 0 (V), got {supply_v!r}')
         if not (math.isfinite(clock_drift_ppm) and abs(clock_drift_ppm) < 1e5):
@@ -166,6 +170,7 @@ class FakeMcu:
         self._garbage = garbage_bursts(self.faults.seed)
         self._next_garbage_ns = self._garbage_after(self.boot_ns)
         self._frame_log = frame_log
+        self._sample_log = sample_log
         self._decoder = protocol.StreamDecoder()
         self._out = bytearray()
         self._rows: list[TruthRow] = []
@@ -246,6 +251,8 @@ class FakeMcu:
         return rows
 
     def _send_samples(self, s: Samples) -> None:
+        if self._sample_log is not None:
+            self._sample_log(s)
         t_us = self.mcu_us(s.stamp_ns)
         if s.imu is not None:
             self._emit(protocol.ImuSample(t_us, protocol.accel_counts(s.imu.accel),
@@ -293,7 +300,7 @@ class FakeMcu:
         if self.armed and self._last_rx_ns is not None \
                 and now_ns - self._last_rx_ns > protocol.LINK_TIMEOUT_S * 1e9:
             self._rx_faults |= protocol.FAULT_LINK_TIMEOUT
-            self._disarm(now_ns)
+            self.disarm(now_ns)
         if self.rt is None:
             self._held_samples(now_ns)
         else:
@@ -357,28 +364,31 @@ class FakeMcu:
             self._emit(protocol.HeartbeatReply(self.mcu_us(now_ns), msg.host_us, frame.seq))
         elif isinstance(msg, protocol.Arm):
             if msg.arm:
-                self._arm(now_ns)
+                self.arm(now_ns)
             else:
-                self._disarm(now_ns)
+                self.disarm(now_ns)
         elif isinstance(msg, protocol.MotorCommand):
-            self.stats['commands'] += 1
-            if not self.armed:
-                self.stats['commands_while_disarmed'] += 1
-                self._rx_faults |= protocol.FAULT_COMMAND_WHILE_DISARMED
-                return
             duty = max(-protocol.DUTY_FULL_SCALE, min(protocol.DUTY_FULL_SCALE, msg.duty))
-            volts = protocol.voltage_from_duty(duty, self.supply_v)
-            if self.supply_v < MCU_MIN_SUPPLY_V:
-                volts = 0.0
-            self._command(volts, now_ns)
-            self.last_command_ns = now_ns
+            self.apply_voltage(protocol.voltage_from_duty(duty, self.supply_v), now_ns)
+
+    def apply_voltage(self, volts: float, now_ns: int) -> None:
+        """What a MOTOR_COMMAND does once its duty is turned into volts: apply it while
+        armed (and the supply is above the MCU's own limit), from ``now_ns`` on."""
+        self.stats['commands'] += 1
+        if not self.armed:
+            self.stats['commands_while_disarmed'] += 1
+            self._rx_faults |= protocol.FAULT_COMMAND_WHILE_DISARMED
+            return
+        self._command(0.0 if self.supply_v < MCU_MIN_SUPPLY_V else volts, now_ns)
+        self.last_command_ns = now_ns
 
     def _command(self, volts: float, now_ns: int) -> None:
         self._run_to(now_ns)
         for s in self.rt.command(volts, now_ns):
             self._send_samples(s)
 
-    def _arm(self, now_ns: int) -> None:
+    def arm(self, now_ns: int) -> None:
+        """What ARM does: motor commands are applied from now on; the held bike is let go."""
         if self.armed:
             return
         self.armed = True
@@ -391,7 +401,8 @@ class FakeMcu:
             self.rt = RealtimePlant(self.core, protocol.MOTOR_WATCHDOG_S, MAX_CATCH_UP_S)
         self._status(now_ns)
 
-    def _disarm(self, now_ns: int) -> None:
+    def disarm(self, now_ns: int) -> None:
+        """What DISARM does (and the link watchdog): 0 V, commands ignored."""
         if not self.armed:
             return
         if self.rt is not None:
