@@ -207,6 +207,8 @@ class DriverCore:
         for item in self._decoder.feed(data):
             if isinstance(item, protocol.FrameError):
                 self._refused(item)
+                if item.kind == 'version':   # a sound frame: the MCU is there, not silent
+                    self._last_rx_ns = int(arrival_ns)
                 continue
             self._last_rx_ns = int(arrival_ns)
             self.counters.frames_ok += 1

@@ -177,7 +177,13 @@ class DriverNode(Node):
     def _log_core_events(self) -> None:
         log = self.get_logger()
         for severity, text in self.core.take_events():
-            {'info': log.info, 'warning': log.warning, 'error': log.error}[severity](text)
+            # (rclpy wants one severity per logging call site: three of them.)
+            if severity == 'error':
+                log.error(text)
+            elif severity == 'warning':
+                log.warning(text)
+            else:
+                log.info(text)
 
     def _publish(self, reading) -> None:
         if isinstance(reading, ImuReading):

@@ -1,0 +1,108 @@
+"""Helpers of the hardware-driver tests: the fake MCU's files, and the test's own view of
+the driver's topics."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool, Float64
+
+from rwbike_msgs_py import contract, convert
+
+#: How long the tests wait (wall clock) for things that normally take a second or two.
+WAIT_S = 30.0
+DRIVER_STATUS = 'driver: hardware link'
+
+
+def read_csv(path: Path) -> list[dict]:
+    """The complete rows of a CSV the fake MCU writes (a line being written is left out)."""
+    if not path.exists():
+        return []
+    text = path.read_text()
+    if not text.endswith('\n'):
+        text = text[:text.rfind('\n') + 1]
+    return list(csv.DictReader(text.splitlines()))
+
+
+def released_rows(path: Path) -> list[dict]:
+    """The truth rows after the bike was let go."""
+    return [r for r in read_csv(path) if r['held'] == '0']
+
+
+def run_time_s(path: Path) -> float:
+    """Seconds of the fake's run since the release (0 while held)."""
+    rows = released_rows(path)
+    return float(rows[-1]['time_s']) - float(rows[0]['time_s']) if rows else 0.0
+
+
+class Watcher:
+    """The test's subscriptions on the driver's and the loop's topics."""
+
+    def __init__(self, probe):
+        node = probe.node
+        self.probe = probe
+        self.imu: list = []
+        self.wheel: list = []
+        self.filtered: list = []
+        self.voltages: list = []
+        self.diagnostics: dict = {}
+        self.changes: list = []     # (stamp_ns, values) of the controller's 'change' reports
+        node.create_subscription(Imu, contract.IMU_RAW_TOPIC, self.imu.append,
+                                 contract.STREAM_QOS)
+        node.create_subscription(JointState, contract.WHEEL_TOPIC, self.wheel.append,
+                                 contract.STREAM_QOS)
+        node.create_subscription(Imu, contract.IMU_TOPIC, self.filtered.append,
+                                 contract.STREAM_QOS)
+        node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
+                                 lambda m: self.voltages.append(m.data), contract.STREAM_QOS)
+        node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
+                                 contract.DIAGNOSTICS_QOS)
+        self._ready_pub = None
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            values = convert.diagnostic_values(status)
+            self.diagnostics[status.name] = (status.level, status.message, values)
+            if 'control loop' in status.name and values.get('report') == 'change':
+                self.changes.append((convert.stamp_to_ns(msg.header.stamp), values))
+
+    def driver(self) -> tuple[int, str, dict] | None:
+        """The driver's latest (level, message, values), None before the first."""
+        return self.diagnostics.get(DRIVER_STATUS)
+
+    def driver_value(self, key: str, default: str = '') -> str:
+        d = self.driver()
+        return default if d is None else d[2].get(key, default)
+
+    def wait(self, predicate, what: str, timeout: float = WAIT_S) -> None:
+        self.probe.spin_until(predicate, timeout=timeout, what=what)
+
+    def publish_ready(self, value: bool = True) -> None:
+        """Say ``controller/ready`` from the test (a stand-in for the controller)."""
+        if self._ready_pub is None:
+            self._ready_pub = self.probe.node.create_publisher(
+                Bool, contract.CONTROLLER_READY_TOPIC, contract.READY_QOS)
+        self._ready_pub.publish(Bool(data=value))
+
+    def controller_says_ready(self) -> bool:
+        """True when a node named like the controller publishes ``controller/ready``."""
+        infos = self.probe.node.get_publishers_info_by_topic(contract.CONTROLLER_READY_TOPIC)
+        return any(i.node_name == contract.CONTROLLER_NODE for i in infos)
+
+    def filter_calibrated(self) -> bool:
+        """True once the filter publishes a calibrated estimate (not the 'not yet valid'
+        orientation variance of its start-up calibration)."""
+        return bool(self.filtered) and self.filtered[-1].orientation_covariance[0] < 1.0
+
+    def imu_values(self) -> list[tuple]:
+        return [(m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z,
+                 m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z)
+                for m in self.imu]
+
+
+def tilt_deg(row: dict) -> float:
+    return math.degrees(float(row['tilt_rad']))
