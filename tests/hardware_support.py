@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -39,10 +40,16 @@ def run_time_s(path: Path) -> float:
     return float(rows[-1]['time_s']) - float(rows[0]['time_s']) if rows else 0.0
 
 
+def command_gaps_s(rows: list[dict]) -> list[float]:
+    """The time between successive motor commands the MCU got (s, its clock)."""
+    times = sorted({float(r['last_command_s']) for r in rows if r['last_command_s']})
+    return [b - a for a, b in zip(times, times[1:])]
+
+
 class Watcher:
     """The test's subscriptions on the driver's and the loop's topics."""
 
-    def __init__(self, probe):
+    def __init__(self, probe, raw: bool = True):
         node = probe.node
         self.probe = probe
         self.imu: list = []
@@ -51,17 +58,32 @@ class Watcher:
         self.voltages: list = []
         self.diagnostics: dict = {}
         self.changes: list = []     # (stamp_ns, values) of the controller's 'change' reports
-        node.create_subscription(Imu, contract.IMU_RAW_TOPIC, self.imu.append,
-                                 contract.STREAM_QOS)
-        node.create_subscription(JointState, contract.WHEEL_TOPIC, self.wheel.append,
-                                 contract.STREAM_QOS)
+        if raw:   # (the stack tests leave them out: the test's own load, 300 messages/s)
+            node.create_subscription(Imu, contract.IMU_RAW_TOPIC, self.imu.append,
+                                     contract.STREAM_QOS)
+            node.create_subscription(JointState, contract.WHEEL_TOPIC, self.wheel.append,
+                                     contract.STREAM_QOS)
         node.create_subscription(Imu, contract.IMU_TOPIC, self.filtered.append,
                                  contract.STREAM_QOS)
-        node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
-                                 lambda m: self.voltages.append(m.data), contract.STREAM_QOS)
+        self.voltage_wall: list = []   # when each arrived (monotonic s): to see stalls
+        node.create_subscription(Float64, contract.VOLTAGE_TOPIC, self._on_voltage,
+                                 contract.STREAM_QOS)
         node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, self._on_diag,
                                  contract.DIAGNOSTICS_QOS)
         self._ready_pub = None
+
+    def close(self) -> None:
+        """Stop listening (the next attempt of a test has its own watcher)."""
+        node = self.probe.node
+        for sub in list(node.subscriptions):
+            node.destroy_subscription(sub)
+        if self._ready_pub is not None:
+            node.destroy_publisher(self._ready_pub)
+            self._ready_pub = None
+
+    def _on_voltage(self, msg):
+        self.voltages.append(msg.data)
+        self.voltage_wall.append(time.monotonic())
 
     def _on_diag(self, msg):
         for status in msg.status:

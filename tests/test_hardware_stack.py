@@ -1,0 +1,223 @@
+"""The whole stack on the fake robot: fake_mcu + driver + IMU filter + controller, each the
+installed executable at its defaults (no params file), in real time.
+
+One stack per strategy: the fake MCU is started with the bike held at 2°, the loop runs
+``RUN_S`` after the release, the MCU is killed (SIGKILL, its device node removed), and a
+new one held at 3° is started on the same link; the driver reconnects and the loop
+resumes, no node restarted. What is judged, on the fake MCU's record of the true state
+(its CSV, on its own clock): the bike is let go after the filter's calibration, stays up
+and settles; when the MCU dies the controller's command is 0 V within 250 ms, read from
+message stamps (the stale tick's report against the last sample). How close the criteria
+come to the simulated plant's is judged where it is deterministic, in virtual time
+(test_fake_mcu_core.py, rwbike_bringup.hardware_loop): a realtime comparison on a loaded
+2-core machine would fail by chance.
+
+A realtime run is only evidence when the loop ran in real time. When the MCU's record
+shows a gap of more than ``MAX_STALL_S`` between two motor commands, or the controller
+reported stale input while the bike was free, the host stalled the loop (seen here at a
+load average of 12 on 2 cores: commands up to a second apart, and the bike down): the run
+is made again (a new fake MCU), up to ``ATTEMPTS`` times; a tilt whose every attempt
+stalled is reported as a skip with that evidence, not a failure. The same for the 250 ms:
+it is judged only when the test saw the controller's commands arrive without such a gap
+around the kill. A run without a stall must balance.
+
+Until the controller publishes ``controller/ready`` itself (the by-hand issue), the test
+says it for the controller, with the same rule — once the filter's estimate is calibrated
+and the controller is commanding — and stops as soon as a node named ``controller``
+publishes on that topic.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from hardware_support import (
+    WAIT_S,
+    Watcher,
+    command_gaps_s,
+    released_rows,
+    run_time_s,
+    tilt_deg,
+)
+
+from rwbike_control import criteria
+from rwbike_control.strategies import STRATEGIES
+from rwbike_msgs_py import contract, convert
+
+pytestmark = pytest.mark.system
+
+TILTS_DEG = (2.0, 3.0)
+RUN_S = 4.0          # judged run after the release (s of the fake's clock)
+SETTLED_DEG = 0.5    # |tilt| over the last second
+MAX_STALL_S = 0.05   # five control periods without a command: the loop did not run
+ATTEMPTS = 2
+CSV_POLL_S = 0.2     # how often the test reads the fake's CSV while it waits
+STALE_BOUND_S = 0.25
+
+
+class Stack:
+    """The four processes of the hardware loop, and the test's view of them."""
+
+    def __init__(self, processes, probe, tmp_path, strategy: str):
+        self.processes = processes
+        self.watch = Watcher(probe, raw=False)
+        self.link = tmp_path / 'tty'
+        self.tmp_path = tmp_path
+        self.runs = 0
+        self.fake = None
+        self.driver = processes.start('rwbike_plant', 'driver',
+                                      params={'port': str(self.link),
+                                              'diagnostics_period_s': 0.2})
+        self.filter = processes.start('rwbike_imu', 'complementary_filter')
+        self.controller = processes.start('rwbike_control', 'controller',
+                                          params={'strategy': strategy})
+        self._ready_said = False
+        self._commands_at_calibration: int | None = None
+
+    def start_fake(self, tilt: float) -> None:
+        self.runs += 1
+        self.tilt = tilt
+        self.truth = self.tmp_path / f'truth-{self.runs}.csv'
+        proc = self.processes.start('rwbike_plant', 'fake_mcu', '--link', str(self.link),
+                                    '--tilt-deg', str(tilt), '--log-csv', str(self.truth))
+        self.watch.wait(lambda: self.link.is_symlink() or proc.poll() is not None, 'the link')
+        self.fake = proc
+
+    def kill_fake(self) -> float:
+        """SIGKILL the fake MCU and remove its device node; the wall time of the kill."""
+        os.kill(self.fake.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        self.fake.wait(timeout=10)
+        self.link.unlink()
+        return killed
+
+    def stand_in_for_ready(self) -> None:
+        """Say controller/ready as the controller will (see the module docstring)."""
+        w = self.watch
+        if self._ready_said or w.controller_says_ready() or not w.filter_calibrated():
+            return
+        if self._commands_at_calibration is None:
+            self._commands_at_calibration = len(w.voltages)
+        elif len(w.voltages) > self._commands_at_calibration:
+            w.publish_ready(True)
+            self._ready_said = True
+
+    def run_until(self, seconds: float) -> None:
+        """Spin until the fake's bike has been let go for ``seconds`` (its clock)."""
+        polled = [0.0]
+
+        def done():
+            self.stand_in_for_ready()
+            now = time.monotonic()
+            if now - polled[0] < CSV_POLL_S:
+                return False
+            polled[0] = now
+            for name, proc in (('driver', self.driver), ('filter', self.filter),
+                               ('controller', self.controller), ('fake_mcu', self.fake)):
+                assert proc.poll() is None, f'{name} died\n{self.processes.dump_logs()}'
+            return run_time_s(self.truth) >= seconds
+        self.watch.wait(done, f'{seconds:g} s of balancing', timeout=WAIT_S + 2 * seconds)
+
+    def free_rows(self) -> list[dict]:
+        rows = released_rows(self.truth)
+        t0 = float(rows[0]['time_s'])
+        return [r for r in rows if float(r['time_s']) - t0 <= RUN_S + 1e-9]
+
+    def stall(self, rows: list[dict]) -> str | None:
+        """Why this run is not evidence (the loop stalled), or None."""
+        gaps = command_gaps_s(rows)
+        if gaps and max(gaps) > MAX_STALL_S:
+            return f'{max(gaps) * 1e3:.0f} ms between two commands'
+        t_free = float(rows[0]['host_time_s']) * 1e9
+        t_end = float(rows[-1]['host_time_s']) * 1e9
+        if any(t_free <= t <= t_end and 'stale' in v.get(contract.DIAG_KEY_FAULT, '')
+               for t, v in self.watch.changes):
+            return 'the controller saw stale input'
+        return None
+
+    def stop(self) -> None:
+        for proc in (self.controller, self.filter, self.driver, self.fake):
+            if proc is not None:
+                self.processes.stop(proc, signal.SIGINT)
+        self.watch.close()
+
+
+def judge(stack: Stack, rows: list[dict], label: str) -> None:
+    t = np.array([float(r['time_s']) for r in rows])
+    t -= t[0]
+    tilt = np.array([tilt_deg(r) for r in rows])
+    logs = stack.processes.dump_logs()
+    top = np.abs(tilt).max()
+    assert top < stack.tilt + 0.5, f'{label}: |tilt| up to {top:.2f}°\n{logs}'
+    tail = np.abs(tilt[t >= t[-1] - 1.0]).max()
+    assert tail < SETTLED_DEG, f'{label}: |tilt| {tail:.3f}° in the last second\n{logs}'
+    c = criteria.evaluate(t[t <= 3.0], np.radians(tilt[t <= 3.0]))
+    print(f'{label}: {c.as_dict()}')
+
+
+def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | None:
+    """After the kill: the controller commands 0 V within 250 ms (None), or why not judged."""
+    w = stack.watch
+
+    def stale_report():
+        return next(((t, v) for t, v in w.changes[changes_before:]
+                     if 'stale' in v.get(contract.DIAG_KEY_FAULT, '')), None)
+    w.wait(lambda: stale_report() is not None, 'the controller going stale')
+    w.wait(lambda: w.driver_value('connected') == 'False', 'the driver seeing the loss')
+    stale_ns, values = stale_report()
+    assert values['voltage_last_v'] == '0', values
+    w.probe.spin_for(0.3)
+    since = len(w.voltages)
+    w.probe.spin_for(0.3)
+    assert w.voltages[since:] and all(v == 0.0 for v in w.voltages[since:])
+    arrivals = [a for a in w.voltage_wall if a >= killed - 0.2][:40]
+    gaps = np.diff(arrivals)
+    if len(gaps) and gaps.max() > MAX_STALL_S:
+        return f'not judged: the commands stopped for {gaps.max() * 1e3:.0f} ms around the kill'
+    last_sample_ns = max(convert.stamp_to_ns(m.header.stamp) for m in w.filtered)
+    delay_s = (stale_ns - last_sample_ns) * 1e-9
+    assert delay_s <= STALE_BOUND_S, f'0 V only {delay_s:.3f} s after the last sample'
+    return None
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_node, tmp_path,
+                                                              strategy):
+    stack = Stack(processes, ros_node, tmp_path, strategy)
+    w = stack.watch
+    not_judged = []
+    try:
+        for tilt in TILTS_DEG:
+            stalls = []
+            for _ in range(ATTEMPTS):
+                changes_before = len(w.changes)
+                killed = None
+                if stack.fake is not None:
+                    killed = stack.kill_fake()
+                    reason = check_stale_stop(stack, killed, changes_before)
+                    if reason:
+                        not_judged.append(reason)
+                stack.start_fake(tilt)
+                stack.run_until(RUN_S)
+                rows = stack.free_rows()
+                stalls.append(stack.stall(rows))
+                if stalls[-1] is None:
+                    judge(stack, rows, f'{strategy} from {tilt:g}° (MCU {stack.runs})')
+                    break
+            else:
+                not_judged.append(f'{tilt:g}°: the host stalled every attempt: {stalls}')
+        # The driver, the filter and the controller were never restarted. (A fake stalled
+        # past the link timeout is one more connection.)
+        assert int(w.driver_value('connections', '0')) >= stack.runs
+        for proc in (stack.driver, stack.filter, stack.controller):
+            assert proc.poll() is None
+    finally:
+        stack.stop()
+    for proc in (stack.driver, stack.filter, stack.controller):
+        assert 'Traceback' not in processes.log_of(proc)
+    if not_judged:
+        pytest.skip('; '.join(not_judged))
