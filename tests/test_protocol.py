@@ -225,3 +225,23 @@ def test_duty_refuses_bad_numbers(volts, supply, match):
 def test_fault_names():
     assert protocol.fault_names(protocol.FAULT_MOTOR_WATCHDOG | protocol.FAULT_IMU | 1 << 9) \
         == ['motor_watchdog', 'imu', 'bit9']
+
+
+@pytest.mark.parametrize('message, seq, wire', [
+    (protocol.Heartbeat(0x01020304), 7, '05 01 83 04 07 07 04 03 02 01 b2 32 00'),
+    (protocol.MotorCommand(-2500, 12000), 0, '04 01 81 04 01 07 3c f6 e0 2e 80 77 00'),
+    (protocol.ImuSample(1000, (0, 560, 16032), (66, 0, -3), 0, 0), 258,
+     '08 01 01 12 02 01 e8 03 01 01 01 06 30 02 a0 3e 42 01 01 03 fd ff 01 03 6d 12 00'),
+])
+def test_the_examples_of_the_specification(message, seq, wire):
+    # docs/protocol.md, "Examples": the bytes a firmware author compares with.
+    assert protocol.encode_frame(message, seq) == bytes.fromhex(wire)
+    assert protocol.StreamDecoder().feed(bytes.fromhex(wire)) == [protocol.Frame(seq, message)]
+
+
+def test_the_documented_sizes_and_limits():
+    sizes = {cls.__name__: protocol.payload_size(cls) for cls in protocol.MESSAGE_TYPES.values()}
+    assert sizes == {'ImuSample': 18, 'EncoderSample': 8, 'Status': 11, 'HeartbeatReply': 10,
+                     'MotorCommand': 4, 'Arm': 1, 'Heartbeat': 4}
+    assert protocol.MAX_ENCODED == 73
+    assert (protocol.MOTOR_WATCHDOG_S, protocol.LINK_TIMEOUT_S) == (0.1, 0.5)
