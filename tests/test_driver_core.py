@@ -8,6 +8,7 @@ import math
 import pytest
 
 from rwbike_plant import protocol
+from rwbike_plant import protocol_units as units
 from rwbike_plant.driver_core import DriverConfig, DriverCore, ImuReading, WheelReading, map_axes
 
 T0 = 1_797_000_000_000_000_000   # host ROS time of the connection (ns)
@@ -39,7 +40,7 @@ def test_imu_counts_become_si_units_in_imu_link(core):
     readings = core.receive(frames(msg), T0 + 1_000_000)
     assert len(readings) == 1 and isinstance(readings[0], ImuReading)
     r = readings[0]
-    g = protocol.STANDARD_GRAVITY_M_S2
+    g = units.STANDARD_GRAVITY_M_S2
     assert r.accel == pytest.approx((0.0, 0.1 * g, 1.0 * g))
     assert r.gyro == pytest.approx(tuple(math.radians(c * 8.75e-3) for c in (100, -200, 0)))
     assert r.stamp_ns == T0 + 1_000_000   # the first sample: its arrival

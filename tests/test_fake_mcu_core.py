@@ -12,6 +12,7 @@ import pytest
 from rwbike_bringup import hardware_loop
 from rwbike_control.strategies import STRATEGIES
 from rwbike_plant import model, protocol, sensors
+from rwbike_plant import protocol_units as units
 from rwbike_plant.fake_mcu_core import FakeMcu, FaultPlan
 
 MS = 1_000_000
@@ -43,10 +44,10 @@ def test_the_held_bike_gives_the_samples_of_a_bike_at_rest():
     assert len(imu) == 201 and len(enc) == 101 and len(status) == 11   # 200, 100, 10 Hz
     assert [m.t_us for m in imu[:3]] == [0, 5000, 10000]
     g = model.preset('paper').gravity_m_s2
-    expected = protocol.accel_counts((0.0, g * math.sin(math.radians(3.0)),
+    expected = units.accel_counts((0.0, g * math.sin(math.radians(3.0)),
                                       g * math.cos(math.radians(3.0))))
     assert all(m.accel == expected for m in imu)           # no noise here, at rest
-    assert all(m.gyro == protocol.gyro_counts((0.01, 0, 0)) for m in imu)   # the bias
+    assert all(m.gyro == units.gyro_counts((0.01, 0, 0)) for m in imu)   # the bias
     assert all(m.count == 0 for m in enc)
     assert not any(m.armed for m in status) and mcu.held
     rows = mcu.take_rows()

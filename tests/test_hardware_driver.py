@@ -25,6 +25,7 @@ from test_system import set_parameter
 
 from rwbike_msgs_py import contract, convert
 from rwbike_plant import protocol
+from rwbike_plant import protocol_units as units
 from rwbike_plant.driver_core import map_axes
 
 pytestmark = pytest.mark.system
@@ -99,8 +100,8 @@ def test_link_faults_are_dropped_and_counted_never_published(processes, watcher,
             c = [int(row[f'c{i}']) for i in range(6)] if row['type'] == 'imu' else \
                 [int(row['c0'])]
             if row['type'] == 'imu':
-                sent_imu.add(tuple(map_axes(protocol.accel_m_s2(c[:3], 0), (1, 2, 3)))
-                             + tuple(map_axes(protocol.gyro_rad_s(c[3:], 0), (1, 2, 3))))
+                sent_imu.add(tuple(map_axes(units.accel_m_s2(c[:3], 0), (1, 2, 3)))
+                             + tuple(map_axes(units.gyro_rad_s(c[3:], 0), (1, 2, 3))))
             else:
                 sent_wheel.add(c[0] * 2 * math.pi / 1600)
     published = watcher.imu_values()
@@ -278,3 +279,21 @@ def test_driver_and_fake_end_cleanly(processes, watcher, tmp_path, sig):
         assert 'Traceback' not in processes.log_of(proc)
     assert 'fake_mcu: stopped' in processes.log_of(fake)
     assert read_csv(tmp_path / 'none.csv') == []
+
+
+def test_a_drifting_wrapping_mcu_clock_is_tracked(processes, watcher, tmp_path):
+    # The MCU's clock runs 3000 ppm fast and wraps 1 s after the start.
+    link = tmp_path / 'tty'
+    start_fake(processes, watcher, link, '--clock-drift-ppm', '3000',
+               '--clock-start-us', str(2 ** 32 - 1_000_000))
+    start_driver(processes, link)
+    expected_ppm = (1 / 1.003 - 1) * 1e6   # host ns per MCU µs, relative to nominal
+    watcher.wait(lambda: len(watcher.imu) >= 1000, '5 s of samples')
+    watcher.wait(lambda: abs(float(watcher.driver_value('clock_drift_ppm', 'nan'))
+                             - expected_ppm) < 100, 'the drift fitted')
+    since = len(watcher.imu)
+    watcher.wait(lambda: len(watcher.imu) >= since + 200, '1 s more of samples')
+    stamps = np.array([convert.stamp_to_ns(m.header.stamp) for m in watcher.imu[since:]])
+    # The sample grid is 5 ms of true time: so are the stamps, once the drift is known.
+    assert np.median(np.diff(stamps)) == pytest.approx(5e6, rel=2e-4)
+    assert np.all(np.diff(stamps) > 0) and watcher.driver_value('clock_resets') == '1'

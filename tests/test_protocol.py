@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rwbike_plant import protocol
+from rwbike_plant import protocol_units as units
 from rwbike_plant.fake_mcu_core import corrupt, garbage_bursts
 
 U32 = st.integers(0, 2 ** 32 - 1)
@@ -19,13 +20,13 @@ U16 = st.integers(0, 2 ** 16 - 1)
 
 MESSAGES = st.one_of(
     st.builds(protocol.ImuSample, U32, st.tuples(I16, I16, I16), st.tuples(I16, I16, I16),
-              st.sampled_from(sorted(protocol.ACCEL_RANGES)),
-              st.sampled_from(sorted(protocol.GYRO_RANGES))),
+              st.sampled_from(sorted(units.ACCEL_RANGES)),
+              st.sampled_from(sorted(units.GYRO_RANGES))),
     st.builds(protocol.EncoderSample, U32, st.integers(-2 ** 31, 2 ** 31 - 1)),
     st.builds(protocol.Status, U32, U16, U16, st.booleans(), I16),
     st.builds(protocol.HeartbeatReply, U32, U32, U16),
-    st.builds(protocol.MotorCommand, st.integers(-protocol.DUTY_FULL_SCALE,
-                                                 protocol.DUTY_FULL_SCALE), U16),
+    st.builds(protocol.MotorCommand, st.integers(-units.DUTY_FULL_SCALE,
+                                                 units.DUTY_FULL_SCALE), U16),
     st.builds(protocol.Arm, st.booleans()),
     st.builds(protocol.Heartbeat, U32),
 )
@@ -175,32 +176,32 @@ def test_the_fakes_corruption_is_always_caught(message, seq, seed):
 # --- units -------------------------------------------------------------------------------------
 
 @settings(max_examples=200)
-@given(st.tuples(*[st.floats(-19.0, 19.0)] * 3), st.sampled_from(sorted(protocol.ACCEL_RANGES)))
+@given(st.tuples(*[st.floats(-19.0, 19.0)] * 3), st.sampled_from(sorted(units.ACCEL_RANGES)))
 def test_accel_counts_round_trip_within_the_12_bit_resolution(accel, code):
-    counts = protocol.accel_counts(accel, code)
+    counts = units.accel_counts(accel, code)
     assert all(c % 16 == 0 for c in counts)
-    back = protocol.accel_m_s2(counts, code)
-    step = 16 * protocol.ACCEL_RANGES[code][1] * 1e-3 * protocol.STANDARD_GRAVITY_M_S2
+    back = units.accel_m_s2(counts, code)
+    step = 16 * units.ACCEL_RANGES[code][1] * 1e-3 * units.STANDARD_GRAVITY_M_S2
     for a, b in zip(accel, back):
         assert abs(a - b) <= step / 2 + 1e-12
 
 
-@given(st.tuples(*[st.floats(-4.0, 4.0)] * 3), st.sampled_from(sorted(protocol.GYRO_RANGES)))
+@given(st.tuples(*[st.floats(-4.0, 4.0)] * 3), st.sampled_from(sorted(units.GYRO_RANGES)))
 def test_gyro_counts_round_trip_within_one_count(gyro, code):
-    back = protocol.gyro_rad_s(protocol.gyro_counts(gyro, code), code)
-    step = math.radians(protocol.GYRO_RANGES[code][1] * 1e-3)
+    back = units.gyro_rad_s(units.gyro_counts(gyro, code), code)
+    step = math.radians(units.GYRO_RANGES[code][1] * 1e-3)
     for w, b in zip(gyro, back):
         assert abs(w - b) <= step / 2 + 1e-12
 
 
 def test_sensor_readings_saturate_at_full_scale():
-    assert protocol.accel_counts((100.0, -100.0, 0.0), 0) == (32752, -32768, 0)
-    assert protocol.gyro_counts((100.0, -100.0, 0.0), 0) == (32767, -32768, 0)
+    assert units.accel_counts((100.0, -100.0, 0.0), 0) == (32752, -32768, 0)
+    assert units.gyro_counts((100.0, -100.0, 0.0), 0) == (32767, -32768, 0)
 
 
 @pytest.mark.parametrize('convert, code, match', [
-    (protocol.accel_m_s2, 9, 'accelerometer range code 9 is unknown'),
-    (protocol.gyro_rad_s, 3, 'gyro range code 3 is unknown'),
+    (units.accel_m_s2, 9, 'accelerometer range code 9 is unknown'),
+    (units.gyro_rad_s, 3, 'gyro range code 3 is unknown'),
 ])
 def test_unknown_range_codes_are_refused(convert, code, match):
     with pytest.raises(ValueError, match=match):
@@ -210,7 +211,7 @@ def test_unknown_range_codes_are_refused(convert, code, match):
 @pytest.mark.parametrize('volts, supply, duty', [(6.0, 12.0, 5000), (-12.0, 12.0, -10000),
                                                  (30.0, 12.0, 10000), (1.0, 11.1, 901)])
 def test_duty_is_voltage_over_supply_saturated(volts, supply, duty):
-    assert protocol.duty_from_voltage(volts, supply) == duty
+    assert units.duty_from_voltage(volts, supply) == duty
 
 
 @pytest.mark.parametrize('volts, supply, match', [
@@ -219,7 +220,7 @@ def test_duty_is_voltage_over_supply_saturated(volts, supply, duty):
 ])
 def test_duty_refuses_bad_numbers(volts, supply, match):
     with pytest.raises(ValueError, match=match):
-        protocol.duty_from_voltage(volts, supply)
+        units.duty_from_voltage(volts, supply)
 
 
 def test_fault_names():

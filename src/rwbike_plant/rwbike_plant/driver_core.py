@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 from rwbike_plant import protocol
+from rwbike_plant import protocol_units as units
 from rwbike_plant.clock_map import ClockMapper
 
 _U32 = 1 << 32
@@ -253,8 +254,8 @@ class DriverCore:
 
     def _imu(self, msg: protocol.ImuSample, arrival_ns: int) -> ImuReading | None:
         try:
-            accel = protocol.accel_m_s2(msg.accel, msg.accel_range)
-            gyro = protocol.gyro_rad_s(msg.gyro, msg.gyro_range)
+            accel = units.accel_m_s2(msg.accel, msg.accel_range)
+            gyro = units.gyro_rad_s(msg.gyro, msg.gyro_range)
         except ValueError as err:
             self.counters.samples_refused += 1
             self._event('warning', f'IMU sample refused: {err}')
@@ -363,7 +364,7 @@ class DriverCore:
             self.counters.commands_cut += 1
             duty = 0
         else:
-            duty = protocol.duty_from_voltage(v, self.supply_v)
+            duty = units.duty_from_voltage(v, self.supply_v)
         supply_mv = 0 if self.supply_v is None else min(0xFFFF, round(self.supply_v * 1000))
         self.counters.commands_sent += 1
         self.sent_duty = duty

@@ -8,8 +8,8 @@ handed in (integer nanoseconds of the host's monotonic clock: the physical world
   :mod:`rwbike_plant.sensors`); until the host first arms the MCU it is held still at
   its initial state, as a hand would hold it: the samples are those of a bike at rest
   there (tilt acceleration 0), so a filter can calibrate on them;
-- samples go out as the MinIMU-9 and the encoder give them (:func:`protocol.accel_counts`,
-  :func:`protocol.gyro_counts`, the encoder count), stamped with the MCU's own clock
+- samples go out as the MinIMU-9 and the encoder give them (the counts of
+  :mod:`rwbike_plant.protocol_units`, the encoder count), stamped with the MCU's own clock
   (``clock_drift_ppm`` fast, starting at ``clock_start_us``, wrapping at 2^32 µs);
 - MOTOR_COMMAND duties are applied as ``duty · supply`` while armed; the motor watchdog
   (:data:`protocol.MOTOR_WATCHDOG_S`, the plant's command watchdog) gives 0 V when they
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rwbike_plant import protocol
+from rwbike_plant import protocol_units as units
 from rwbike_plant.model import BikeParameters
 from rwbike_plant.plant_core import PlantCore, RealtimePlant, Samples, period_ns
 from rwbike_plant.sensors import EncoderModel, ImuModel
@@ -255,8 +256,8 @@ class FakeMcu:
             self._sample_log(s)
         t_us = self.mcu_us(s.stamp_ns)
         if s.imu is not None:
-            self._emit(protocol.ImuSample(t_us, protocol.accel_counts(s.imu.accel),
-                                          protocol.gyro_counts(s.imu.gyro)), sample=True)
+            self._emit(protocol.ImuSample(t_us, units.accel_counts(s.imu.accel),
+                                          units.gyro_counts(s.imu.gyro)), sample=True)
         if s.encoder is not None:
             self._emit(protocol.EncoderSample(t_us, _int32(s.encoder.count)), sample=True)
         if s.truth is not None:
@@ -285,7 +286,7 @@ class FakeMcu:
         return bits
 
     def _status(self, now_ns: int) -> None:
-        duty = round(self.applied_v / self.supply_v * protocol.DUTY_FULL_SCALE)
+        duty = round(self.applied_v / self.supply_v * units.DUTY_FULL_SCALE)
         faults = self.faults_now()
         self._emit(protocol.Status(self.mcu_us(now_ns), min(0xFFFF, round(self.supply_v * 1e3)),
                                    faults, self.armed, int(duty)))
@@ -368,8 +369,8 @@ class FakeMcu:
             else:
                 self.disarm(now_ns)
         elif isinstance(msg, protocol.MotorCommand):
-            duty = max(-protocol.DUTY_FULL_SCALE, min(protocol.DUTY_FULL_SCALE, msg.duty))
-            self.apply_voltage(protocol.voltage_from_duty(duty, self.supply_v), now_ns)
+            duty = max(-units.DUTY_FULL_SCALE, min(units.DUTY_FULL_SCALE, msg.duty))
+            self.apply_voltage(units.voltage_from_duty(duty, self.supply_v), now_ns)
 
     def apply_voltage(self, volts: float, now_ns: int) -> None:
         """What a MOTOR_COMMAND does once its duty is turned into volts: apply it while
