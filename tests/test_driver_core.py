@@ -6,6 +6,9 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_protocol import MESSAGES
 
 from rwbike_plant import protocol
 from rwbike_plant import protocol_units as units
@@ -173,3 +176,22 @@ def test_mcu_faults_are_reported(core):
     core.receive(frames(status(faults=protocol.FAULT_MOTOR_WATCHDOG)), T0)
     assert core.level() == ('WARN', 'MCU faults: motor_watchdog')
     assert ('warning', 'MCU reports motor_watchdog') in core.take_events()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.one_of(st.binary(max_size=80), MESSAGES.map(lambda m: protocol.encode_frame(
+    m, 0))), max_size=30), st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(0.0, 100.0))
+def test_nothing_the_mcu_sends_makes_the_driver_raise_or_publish_a_non_finite_value(
+        chunks, volts, min_supply):
+    core = DriverCore(DriverConfig(min_supply_voltage_v=min_supply))
+    core.connect(T0)
+    core.set_ready(True, T0)
+    for i, chunk in enumerate(chunks):
+        for r in core.receive(chunk, T0 + i * 1_000_000):
+            values = r.accel + r.gyro if isinstance(r, ImuReading) else (r.angle, r.speed)
+            assert all(math.isfinite(v) for v in values)
+        core.voltage_command(volts, T0 + i * 1_000_000)
+        core.poll(T0 + i * 100_000_000)
+    core.values()
+    core.level()

@@ -323,8 +323,8 @@ class DriverCore:
 
     @property
     def supply_low(self) -> bool:
-        """True while the motor is cut for a low supply (or no supply reading yet)."""
-        return self._supply_low or self.supply_v is None
+        """True while the motor is cut for a low supply (or no usable supply reading yet)."""
+        return self._supply_low or self.supply_v is None or self.supply_v <= 0
 
     @property
     def want_armed(self) -> bool:
