@@ -121,7 +121,7 @@ def test_the_mcu_is_armed_only_once_ready_and_a_command_came_after_it(core):
                                                     protocol.MotorCommand(-1000, 12000)]
 
 
-def test_a_new_connection_needs_a_new_command_after_ready(core):
+def test_a_new_connection_needs_ready_again_and_a_command_after_it(core):
     core.receive(frames(status()), T0)
     core.set_ready(True, T0)
     core.voltage_command(1.0, T0)
@@ -131,8 +131,19 @@ def test_a_new_connection_needs_a_new_command_after_ready(core):
                                                              'disappeared)')
     assert sent(core.connect(T0))[0] == protocol.Arm(False)
     core.receive(frames(status()), T0)
+    # The ready of the old connection does not arm the new one, whatever is commanded.
+    assert sent(core.voltage_command(1.0, T0)) == [] and not core.want_armed
+    core.set_ready(True, T0)
     assert not core.want_armed
     assert protocol.Arm(True) in sent(core.voltage_command(1.0, T0))
+
+
+def test_a_ready_received_before_the_connection_does_not_arm():
+    core = DriverCore(DriverConfig())
+    core.set_ready(True, T0)
+    core.connect(T0)
+    core.receive(frames(status()), T0)
+    assert sent(core.voltage_command(1.0, T0)) == [] and not core.want_armed
 
 
 def test_no_supply_reading_or_a_low_supply_cuts_the_motor(core):

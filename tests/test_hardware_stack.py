@@ -1,9 +1,9 @@
 """The whole stack on the fake robot: fake_mcu + driver + IMU filter + controller, each the
 installed executable at its defaults (no params file), in real time.
 
-One stack per strategy: the fake MCU is started with the bike held at 2°, the loop runs
+One stack per strategy: the fake MCU is started with the bike held at 3°, the loop runs
 ``RUN_S`` after the release, the MCU is killed (SIGKILL, its device node removed), and a
-new one held at 3° is started on the same link; the driver reconnects and the loop
+new one held at 2° is started on the same link; the driver reconnects and the loop
 resumes, no node restarted. What is judged, on the fake MCU's record of the true state
 (its CSV, on its own clock): the bike is let go after the filter's calibration, stays up
 and settles; when the MCU dies the controller's command is 0 V within 250 ms, read from
@@ -16,15 +16,17 @@ A realtime run is only evidence when the loop ran in real time. When the MCU's r
 shows a gap of more than ``MAX_STALL_S`` between two motor commands, or the controller
 reported stale input while the bike was free, the host stalled the loop (seen here at a
 load average of 12 on 2 cores: commands up to a second apart, and the bike down): the run
-is made again (a new fake MCU), up to ``ATTEMPTS`` times; a tilt whose every attempt
+is made again (from 3° a new stack, after the reconnection a new fake MCU), up to
+``ATTEMPTS`` times; a tilt whose every attempt
 stalled is reported as a skip with that evidence, not a failure. The same for the 250 ms:
 it is judged only when the test saw the controller's commands arrive without such a gap
 around the kill. A run without a stall must balance.
 
 Until the controller publishes ``controller/ready`` itself (the by-hand issue), the test
-says it for the controller, with the same rule — once the filter's estimate is calibrated
-and the controller is commanding — and stops as soon as a node named ``controller``
-publishes on that topic.
+says it for the controller, with the same rule: true while the controller is acting —
+armed without a fault (its diagnostics) on a calibrated filter estimate, and commanding —
+false otherwise (stale input while the MCU is gone); it stops as soon as a node named
+``controller`` publishes on that topic.
 """
 
 from __future__ import annotations
@@ -50,7 +52,6 @@ from rwbike_msgs_py import contract, convert
 
 pytestmark = pytest.mark.system
 
-TILTS_DEG = (2.0, 3.0)
 RUN_S = 4.0          # judged run after the release (s of the fake's clock)
 SETTLED_DEG = 0.5    # |tilt| over the last second
 MAX_STALL_S = 0.05   # five control periods without a command: the loop did not run
@@ -76,7 +77,6 @@ class Stack:
         self.controller = processes.start('rwbike_control', 'controller',
                                           params={'strategy': strategy})
         self._ready_said = False
-        self._commands_at_calibration: int | None = None
 
     def start_fake(self, tilt: float) -> None:
         self.runs += 1
@@ -98,13 +98,16 @@ class Stack:
     def stand_in_for_ready(self) -> None:
         """Say controller/ready as the controller will (see the module docstring)."""
         w = self.watch
-        if self._ready_said or w.controller_says_ready() or not w.filter_calibrated():
+        loop = w.diagnostics.get('controller: control loop')
+        if w.controller_says_ready() or loop is None:
             return
-        if self._commands_at_calibration is None:
-            self._commands_at_calibration = len(w.voltages)
-        elif len(w.voltages) > self._commands_at_calibration:
-            w.publish_ready(True)
-            self._ready_said = True
+        last = loop[2]   # its latest report, periodic or on a change
+        commanding = bool(w.voltage_wall) and time.monotonic() - w.voltage_wall[-1] < 0.2
+        acting = (w.filter_calibrated() and last.get('supervisor_state') == 'ARMED'
+                  and not last.get(contract.DIAG_KEY_FAULT, '') and commanding)
+        if acting != self._ready_said:
+            w.publish_ready(acting)
+            self._ready_said = acting
 
     def run_until(self, seconds: float) -> None:
         """Spin until the fake's bike has been let go for ``seconds`` (its clock)."""
@@ -184,32 +187,52 @@ def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | 
     return None
 
 
+def balance(stack: Stack, tilt: float, label: str) -> str | None:
+    """One run of a new fake MCU held at ``tilt``: judged, or why it was not (a stall)."""
+    stack.start_fake(tilt)
+    stack.run_until(RUN_S)
+    rows = stack.free_rows()
+    stall = stack.stall(rows)
+    if stall is None:
+        judge(stack, rows, f'{label} from {tilt:g}° (MCU {stack.runs})')
+    return stall
+
+
 @pytest.mark.parametrize('strategy', STRATEGIES)
 def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_node, tmp_path,
                                                               strategy):
-    stack = Stack(processes, ros_node, tmp_path, strategy)
+    not_judged, stalls = [], []
+    # From 3°, on a stack started afresh: the filter calibrates while the bike is held.
+    for attempt in range(ATTEMPTS):
+        folder = tmp_path / f'attempt-{attempt}'
+        folder.mkdir()
+        stack = Stack(processes, ros_node, folder, strategy)
+        try:
+            stalls.append(balance(stack, 3.0, strategy))
+        except BaseException:
+            stack.stop()
+            raise
+        if stalls[-1] is None:
+            break
+        stack.stop()
+    else:
+        pytest.skip(f'3°: the host stalled every attempt: {stalls}')
+    # Kill the MCU; a new one on the same link, from 2° (after a reconnection the filter
+    # starts again from the accelerometer, ~0.2° of noise: 3° leaves no margin for it).
     w = stack.watch
-    not_judged = []
+    stalls = []
     try:
-        for tilt in TILTS_DEG:
-            stalls = []
-            for _ in range(ATTEMPTS):
-                changes_before = len(w.changes)
-                killed = None
-                if stack.fake is not None:
-                    killed = stack.kill_fake()
-                    reason = check_stale_stop(stack, killed, changes_before)
-                    if reason:
-                        not_judged.append(reason)
-                stack.start_fake(tilt)
-                stack.run_until(RUN_S)
-                rows = stack.free_rows()
-                stalls.append(stack.stall(rows))
-                if stalls[-1] is None:
-                    judge(stack, rows, f'{strategy} from {tilt:g}° (MCU {stack.runs})')
-                    break
-            else:
-                not_judged.append(f'{tilt:g}°: the host stalled every attempt: {stalls}')
+        for _ in range(ATTEMPTS):
+            changes_before = len(w.changes)
+            killed = stack.kill_fake()
+            reason = check_stale_stop(stack, killed, changes_before)
+            if reason:
+                not_judged.append(reason)
+            stalls.append(balance(stack, 2.0, f'{strategy} after a reconnection'))
+            if stalls[-1] is None:
+                break
+        else:
+            not_judged.append(f'2°: the host stalled every attempt: {stalls}')
         # The driver, the filter and the controller were never restarted. (A fake stalled
         # past the link timeout is one more connection.)
         assert int(w.driver_value('connections', '0')) >= stack.runs

@@ -15,10 +15,12 @@ clock), so it is tested without a port or a ROS graph:
 - a voltage command becomes a MOTOR_COMMAND with ``duty = volts / measured supply``
   (:meth:`DriverCore.voltage_command`), duty 0 while the supply is below
   ``min_supply_voltage_v`` (until it is back above it by ``supply_hysteresis_v``);
-- arming follows the controller: the MCU is armed once ``controller/ready`` is true and a
-  command has arrived after it (and after the connection), disarmed when ready goes
+- arming follows the controller: the MCU is armed once ``controller/ready`` has said true
+  *during this connection* and a command has arrived after it, disarmed when ready goes
   false or the link is lost; :meth:`DriverCore.poll` sends the heartbeat and re-sends the
-  arm state until the MCU's STATUS shows it.
+  arm state until the MCU's STATUS shows it. (A ready from before a reconnection is not
+  enough: the controller it came from was acting on the old connection's samples; it
+  goes stale and says ready again once it has the new ones.)
 """
 
 from __future__ import annotations
@@ -167,6 +169,7 @@ class DriverCore:
         self._arm_sent_ns: int | None = None
         self._last_heartbeat_ns: int | None = None
         self._command_after_ready = False
+        self._ready_this_connection = False
         if restart_clock:
             self.clock.reset()
 
@@ -329,14 +332,17 @@ class DriverCore:
     @property
     def want_armed(self) -> bool:
         """Whether the MCU should be armed: connected, controller ready, commanding."""
-        return self.connected and self._ready and self._command_after_ready
+        return (self.connected and self._ready and self._ready_this_connection
+                and self._command_after_ready)
 
     def set_ready(self, ready: bool, now_ns: int) -> bytes:
         """``controller/ready`` changed (or was received again); returns bytes to send."""
         ready = bool(ready)
-        if ready and not self._ready:
+        if ready and not (self._ready and self._ready_this_connection):
             self._command_after_ready = False   # wait for a command after it
         self._ready = ready
+        if ready and self.connected:
+            self._ready_this_connection = True
         return self._sync_arm(now_ns, force=False)
 
     def voltage_command(self, volts: float, now_ns: int) -> bytes:
@@ -354,7 +360,7 @@ class DriverCore:
             self._event('warning', f'voltage command {volts!r} is not finite: dropped')
             return b''
         self._volts = v
-        if self._ready and self.connected:
+        if self._ready and self._ready_this_connection:
             self._command_after_ready = True
         out = self._sync_arm(now_ns, force=False)
         if not self.want_armed:
