@@ -202,16 +202,21 @@ def test_the_mcu_watchdog_stops_the_motor_when_commands_stop(processes, watcher,
     watcher.wait(lambda: 'motor_watchdog' in watcher.driver_value('mcu_faults'),
                  'the MCU reporting its watchdog')
     processes.stop(fake, signal.SIGTERM)
-    rows = [r for r in released_rows(truth) if r['armed'] == '1']
-    last = float(rows[-1]['last_command_s'])
-    on = [r for r in rows if float(r['time_s']) < last + protocol.MOTOR_WATCHDOG_S]
-    off = [r for r in rows if float(r['time_s']) >= last + protocol.MOTOR_WATCHDOG_S]
+    rows = [r for r in released_rows(truth) if r['armed'] == '1' and r['last_command_s']]
+    timeout = protocol.MOTOR_WATCHDOG_S
+    # Each row against the newest command before it, on the MCU's own clock: the command
+    # applied (0.6 V of 12 V) while it is younger than the timeout, 0 V from then on.
+    # (Judged row by row, a command that came late on a loaded host is judged alike.)
+    def age_ns(r):   # (the CSV has 9 decimals: whole nanoseconds)
+        return round(float(r['time_s']) * 1e9) - round(float(r['last_command_s']) * 1e9)
+    on = [r for r in rows if age_ns(r) < round(timeout * 1e9)]
+    off = [r for r in rows if age_ns(r) >= round(timeout * 1e9)]
     assert on and off
-    # Commands applied while they came (duty for 0.6 V of 12 V), 0 V from the timeout on,
-    # on the MCU's own clock.
-    assert {round(float(r['applied_voltage_v']), 3) for r in on} == {0.6}
+    assert all(round(float(r['applied_voltage_v']), 3) == 0.6 for r in on)
     assert all(float(r['applied_voltage_v']) == 0.0 and r['watchdog_tripped'] == '1'
                for r in off)
+    last = float(rows[-1]['last_command_s'])
+    assert float(off[-1]['time_s']) > last + timeout   # the commands did stop
 
 
 def test_a_supply_below_the_limit_cuts_the_motor(processes, watcher, tmp_path):
