@@ -220,19 +220,19 @@ def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_nod
     # Kill the MCU; a new one on the same link, from 2° (after a reconnection the filter
     # starts again from the accelerometer, ~0.2° of noise: 3° leaves no margin for it).
     w = stack.watch
-    stalls = []
+    stalls, stale_checks = [], []
     try:
         for _ in range(ATTEMPTS):
             changes_before = len(w.changes)
             killed = stack.kill_fake()
-            reason = check_stale_stop(stack, killed, changes_before)
-            if reason:
-                not_judged.append(reason)
+            stale_checks.append(check_stale_stop(stack, killed, changes_before))
             stalls.append(balance(stack, 2.0, f'{strategy} after a reconnection'))
             if stalls[-1] is None:
                 break
         else:
             not_judged.append(f'2°: the host stalled every attempt: {stalls}')
+        if None not in stale_checks:   # every kill fell on a stall: the 250 ms not judged
+            not_judged += stale_checks
         # The driver, the filter and the controller were never restarted. (A fake stalled
         # past the link timeout is one more connection.)
         assert int(w.driver_value('connections', '0')) >= stack.runs
