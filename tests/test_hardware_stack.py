@@ -45,6 +45,7 @@ from hardware_support import (
     run_time_s,
     tilt_deg,
 )
+from std_srvs.srv import Trigger
 
 from rwbike_control import criteria
 from rwbike_control.strategies import STRATEGIES
@@ -77,6 +78,19 @@ class Stack:
         self.controller = processes.start('rwbike_control', 'controller',
                                           params={'strategy': strategy})
         self._ready_said = False
+        self._arm = probe.node.create_client(Trigger, f'/{contract.CONTROLLER_NODE}/arm')
+        self._arm_asked = 0.0
+
+    def rearm_if_fallen(self) -> None:
+        """A bike that fell in a stalled run latches the controller FALLEN until it is armed
+        upright: ask ``~/arm`` once the new MCU's held bike is in (as a user would)."""
+        loop = self.watch.diagnostics.get('controller: control loop')
+        if loop is None or loop[2].get('supervisor_state') != 'FALLEN' \
+                or time.monotonic() - self._arm_asked < 0.5:
+            return   # (asked again every 0.5 s: refused while its input is still stale)
+        if self.watch.driver_value('connected') == 'True' and self._arm.service_is_ready():
+            self._arm.call_async(Trigger.Request())
+            self._arm_asked = time.monotonic()
 
     def start_fake(self, tilt: float) -> None:
         self.runs += 1
@@ -114,6 +128,7 @@ class Stack:
         polled = [0.0]
 
         def done():
+            self.rearm_if_fallen()
             self.stand_in_for_ready()
             now = time.monotonic()
             if now - polled[0] < CSV_POLL_S:
