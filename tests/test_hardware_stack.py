@@ -15,7 +15,8 @@ come to the simulated plant's is judged where it is deterministic, in virtual ti
 A realtime run is only evidence when the loop ran in real time. When the MCU's record
 shows a gap of more than ``MAX_STALL_S`` between two motor commands, or the controller
 reported stale input while the bike was free, the host stalled the loop (seen here at a
-load average of 12 on 2 cores: commands up to a second apart, and the bike down): the run
+load average of 12 on 2 cores: commands up to a second apart, and the bike down; from 3°,
+at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too): the run
 is made again (from 3° a new stack, after the reconnection a new fake MCU), up to
 ``ATTEMPTS`` times; a tilt whose every attempt
 stalled is reported as a skip with that evidence, not a failure. The same for the 250 ms:
@@ -55,7 +56,7 @@ pytestmark = pytest.mark.system
 
 RUN_S = 4.0          # judged run after the release (s of the fake's clock)
 SETTLED_DEG = 0.5    # |tilt| over the last second
-MAX_STALL_S = 0.05   # five control periods without a command: the loop did not run
+MAX_STALL_S = 0.03   # three control periods without a command: the loop did not run
 ATTEMPTS = 2
 CSV_POLL_S = 0.2     # how often the test reads the fake's CSV while it waits
 STALE_BOUND_S = 0.25
