@@ -92,3 +92,20 @@ def test_unwrapper():
 def test_bad_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ClockMapper(**kwargs)
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_bins_the_host_stalled_through_do_not_tilt_the_drift(seed):
+    # 10 % of the 0.25 s bins entirely late by 20-300 ms (a stalled host), the others with
+    # small jitter: the drift is still found, the stamps still follow the sample instants.
+    rng = np.random.default_rng(seed)
+    n = 4000   # 20 s
+    delays = 0.0003 + rng.exponential(0.0005, n)
+    for b in np.flatnonzero(rng.random(n // 50) < 0.1):
+        delays[b * 50:(b + 1) * 50] += rng.uniform(0.02, 0.3)
+    true, _, stamps, mapper = run(300.0, 0, delays)
+    settled = slice(n // 2, None)
+    good = delays[settled] < 0.01
+    error_s = (stamps[settled] - true[settled]) * 1e-9 - 0.0003
+    assert np.abs(error_s[good]).max() < 100e-6, np.abs(error_s[good]).max()
+    assert mapper.estimate().drift_ppm == pytest.approx((1 / 1.0003 - 1) * 1e6, abs=5.0)

@@ -17,7 +17,9 @@ cannot be told apart from a constant clock offset by one-way timing, docs/protoc
   arrival relative to the nominal rate (the least delayed sample);
 - ``rate`` is the least-squares slope through those minima over the last ``window_s``
   (the drift, clipped to ``±max_drift_ppm``; the nominal rate until two bins ``min_fit_s``
-  apart exist), ``offset`` puts the line under every minimum of the window;
+  apart exist), leaving out the bins more than 1 ms above the lower convex hull of the
+  minima (a host that stalled for a whole bin), and ``offset`` puts the line under every
+  minimum of the window;
 - samples of one MCU instant (the IMU and the encoder) get one stamp;
 - a stamp is always later than the stamp before it and never later than its arrival,
   unless the stamp before it already was (a sample that came late before the envelope was
@@ -32,6 +34,9 @@ from dataclasses import dataclass
 
 #: Nanoseconds of host time per microsecond of MCU time at the nominal rate.
 NOMINAL_NS_PER_US = 1000.0
+#: A bin whose earliest arrival is this far above the lower hull (ns) was stalled through:
+#: left out of the drift fit.
+OUTLIER_NS = 1_000_000
 _WRAP = 1 << 32
 
 
@@ -175,19 +180,20 @@ class ClockMapper:
         self._offset = lowest if self._offset is None else min(self._offset, lowest)
 
     def _fit(self) -> None:
-        pts = self._bins
-        if len(pts) >= 2 and pts[-1][1] - pts[0][1] >= self.min_fit_us:
-            xs = [m for _, m, _ in pts]
-            ys = [h for _, _, h in pts]
-            n = len(xs)
-            mx, my = sum(xs) / n, sum(ys) / n
-            sxx = sum((x - mx) ** 2 for x in xs)
-            sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys))
+        pts = [(m, h) for _, m, h in self._bins]
+        if len(pts) >= 2 and pts[-1][0] - pts[0][0] >= self.min_fit_us:
+            # Bins the host stalled through (every sample in them late) sit far above the
+            # envelope and would tilt a least-squares line: the line along the lower hull
+            # finds them, and the fit runs on the bins within OUTLIER_NS of it.
+            rate, offset = _hull_line(pts)
+            kept = [(m, h) for m, h in pts if h - (offset + rate * m) <= OUTLIER_NS]
+            if len(kept) >= 2 and kept[-1][0] - kept[0][0] >= self.min_fit_us:
+                rate = _slope(kept)
             lo = NOMINAL_NS_PER_US * (1 - self.max_drift)
             hi = NOMINAL_NS_PER_US * (1 + self.max_drift)
-            self.rate = min(hi, max(lo, sxy / sxx))
+            self.rate = min(hi, max(lo, rate))
         # The line under every bin's minimum (with the current rate).
-        self._offset = min(h - self.rate * m for _, m, h in pts) if pts else None
+        self._offset = min(h - self.rate * m for m, h in pts) if pts else None
 
     def estimate(self) -> ClockEstimate:
         """The current rate, window and delays."""
@@ -197,3 +203,33 @@ class ClockMapper:
             span_s=(pts[-1][1] - pts[0][1]) * 1e-6 if pts else 0.0,
             delay_mean_s=self._delay_sum / self._count if self._count else 0.0,
             delay_max_s=self._delay_max, resets=self.resets)
+
+
+def _slope(points) -> float:
+    """Least-squares slope of ``[(x, y), ...]`` (at least two distinct x)."""
+    n = len(points)
+    mx = sum(x for x, _ in points) / n
+    my = sum(y for _, y in points) / n
+    sxx = sum((x - mx) ** 2 for x, _ in points)
+    return sum((x - mx) * (y - my) for x, y in points) / sxx
+
+
+def _hull_line(points) -> tuple[float, float]:
+    """``(slope, offset)`` of the lower convex hull's edge over the middle of ``points``.
+
+    ``points`` are sorted by x. The line is under every point and touches two of them.
+    """
+    hull: list = []
+    for p in points:   # Andrew's monotone chain, lower half
+        while len(hull) >= 2 and _cross(hull[-2], hull[-1], p) <= 0:
+            hull.pop()
+        hull.append(p)
+    middle = 0.5 * (points[0][0] + points[-1][0])
+    i = next(i for i in range(1, len(hull)) if hull[i][0] >= middle or i == len(hull) - 1)
+    a, b = hull[i - 1], hull[i]
+    slope = (b[1] - a[1]) / (b[0] - a[0])
+    return slope, a[1] - slope * a[0]
+
+
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
