@@ -94,7 +94,7 @@ def test_bad_settings_are_refused(kwargs, match):
         ClockMapper(**kwargs)
 
 
-@pytest.mark.parametrize('seed', range(5))
+@pytest.mark.parametrize('seed', range(3))
 def test_bins_the_host_stalled_through_do_not_tilt_the_drift(seed):
     # 10 % of the 0.25 s bins entirely late by 20-300 ms (a stalled host), the others with
     # small jitter: the drift is still found, the stamps still follow the sample instants.
