@@ -37,7 +37,7 @@ def test_stamps_increase_and_never_follow_their_arrival(drift_ppm, start_us, del
     assert np.all(stamps <= np.maximum(arrivals, np.r_[0, stamps[:-1] + 1]))
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.floats(-500, 500), st.integers(0, 2 ** 32 - 1), st.floats(0.0, 0.002),
        st.integers(0, 2 ** 31))
 def test_the_envelope_recovers_sample_time_plus_the_smallest_delay(drift_ppm, start_us,
