@@ -13,15 +13,16 @@ come to the simulated plant's is judged where it is deterministic, in virtual ti
 2-core machine would fail by chance.
 
 A realtime run is only evidence when the loop ran in real time. When the MCU's record
-shows a gap of more than ``MAX_STALL_S`` between two motor commands, or the controller
+shows a gap of more than ``MAX_STALL_S`` (30 ms from 3°, 50 ms from 2°) between two motor
+commands, or the controller
 reported stale input while the bike was free, the host stalled the loop (seen here at a
 load average of 12 on 2 cores: commands up to a second apart, and the bike down; from 3°,
 at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too): the run
 is made again (from 3° a new stack, after the reconnection a new fake MCU), up to
 ``ATTEMPTS`` times; a tilt whose every attempt
 stalled is reported as a skip with that evidence, not a failure. The same for the 250 ms:
-it is judged only when the test saw the controller's commands arrive without such a gap
-around the kill. A run without a stall must balance.
+it is judged when the test saw the controller's commands arrive without a gap of more than
+``KILL_STALL_S`` around one of the kills. A run without a stall must balance.
 
 Until the controller publishes ``controller/ready`` itself (the by-hand issue), the test
 says it for the controller, with the same rule: true while the controller is acting —
@@ -56,7 +57,13 @@ pytestmark = pytest.mark.system
 
 RUN_S = 4.0          # judged run after the release (s of the fake's clock)
 SETTLED_DEG = 0.5    # |tilt| over the last second
-MAX_STALL_S = 0.03   # three control periods without a command: the loop did not run
+#: The longest gap between two commands (s) of a run that is evidence, by initial tilt:
+#: from 3° (97 % of what ±12 V can catch) a run with 47 ms gaps fell; from 2° runs with
+#: 50-300 ms gaps fell and with up to 45 ms stood.
+MAX_STALL_S = {3.0: 0.03, 2.0: 0.05}
+#: Around the kill: a gap longer than this in the commands the test saw leaves the 250 ms
+#: unjudged (the controller itself may have been held up that long).
+KILL_STALL_S = 0.15
 ATTEMPTS = 2
 CSV_POLL_S = 0.2     # how often the test reads the fake's CSV while it waits
 STALE_BOUND_S = 0.25
@@ -149,7 +156,7 @@ class Stack:
     def stall(self, rows: list[dict]) -> str | None:
         """Why this run is not evidence (the loop stalled), or None."""
         gaps = command_gaps_s(rows)
-        if gaps and max(gaps) > MAX_STALL_S:
+        if gaps and max(gaps) > MAX_STALL_S[self.tilt]:
             return f'{max(gaps) * 1e3:.0f} ms between two commands'
         t_free = float(rows[0]['host_time_s']) * 1e9
         t_end = float(rows[-1]['host_time_s']) * 1e9
@@ -195,7 +202,7 @@ def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | 
     assert w.voltages[since:] and all(v == 0.0 for v in w.voltages[since:])
     arrivals = [a for a in w.voltage_wall if a >= killed - 0.2][:40]
     gaps = np.diff(arrivals)
-    if len(gaps) and gaps.max() > MAX_STALL_S:
+    if len(gaps) and gaps.max() > KILL_STALL_S:
         return f'not judged: the commands stopped for {gaps.max() * 1e3:.0f} ms around the kill'
     last_sample_ns = max(convert.stamp_to_ns(m.header.stamp) for m in w.filtered)
     delay_s = (stale_ns - last_sample_ns) * 1e-9
