@@ -49,6 +49,7 @@ DIAG_KEY_RELEASED_AT = 'released_at_s'
 PLANT_NODE = 'plant'
 FILTER_NODE = 'imu_filter'
 CONTROLLER_NODE = 'controller'
+DRIVER_NODE = 'driver'
 
 #: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
 #: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable. The depth is
