@@ -74,7 +74,7 @@ from .sensing import (
     Tick,
     TickScheduler,
 )
-from .strategies import Strategy
+from .strategies import SOLVERS, Strategy
 from .strategies.base import PAPER_VOLTAGE_LIMIT_V
 from .switching import SETTING_NAMES, StrategySettings, StrategySwitcher
 
@@ -203,9 +203,7 @@ class ControllerNode(Node):
 
     def _settings(self, values) -> StrategySettings:
         """The strategy settings from parameter values (missing ones: current or default)."""
-        current = {n: self._value(n) for n in ('preset', 'q_diag', 'r', 'horizon',
-                                               'voltage_limit_v', 'nmpc_solver', 'rate_hz')
-                   if self.has_parameter(n)}
+        current = {n: self._value(n) for n in (*SETTING_NAMES, 'rate_hz') if self.has_parameter(n)}
         current.update(values)
         if 'rate_hz' in current:
             current['dt_s'] = 1.0 / float(current['rate_hz'])
@@ -442,6 +440,7 @@ class ControllerNode(Node):
             'ready': 'true' if self._ready else 'false',
             'fault_injection': self.supervisor.strategy.mode,
             'strategy_requested': self.switcher.wanted,
+            **{f'{n}_solver': getattr(self.switcher.settings, f'{n}_solver') for n in SOLVERS},
             'sensing': self.assembler.sensing,
             'mode': 'lockstep' if self.lockstep else 'realtime',
             'rate_hz': self._value('rate_hz'),

@@ -13,9 +13,9 @@ from rwbike_plant.model import PRESETS
 from . import supervisor as sup
 from .fault_injection import FAULT_INJECTION_MODES
 from .sensing import SENSING_MODES
-from .strategies import STRATEGIES
+from .strategies import SOLVERS, STRATEGIES, solvers
 from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
-from .switching import HORIZON_RANGE, MAX_VOLTAGE_LIMIT_V, NMPC_SOLVERS
+from .switching import HORIZON_RANGE, MAX_VOLTAGE_LIMIT_V
 
 #: Supervisor settings that are node parameters (name = SupervisorConfig field).
 SUPERVISOR_PARAMS = ('auto_arm', 'arm_tilt_limit_deg', 'recoverable_tilt_deg',
@@ -48,8 +48,10 @@ def declare(p: ParameterRules) -> None:
     p.declare('voltage_limit_v', PAPER_VOLTAGE_LIMIT_V,
               'Motor voltage bound |V| <= voltage_limit_v (V).',
               range=(0.0, MAX_VOLTAGE_LIMIT_V), min_exclusive=True)
-    p.declare('nmpc_solver', 'sqp', 'NLP solver of the NMPC: sqp (CasADi sqpmethod with '
-              'qrqp, the paper\'s method) or ipopt.', choices=tuple(NMPC_SOLVERS))
+    for strategy, names in SOLVERS.items():   # lmpc_solver, nmpc_solver
+        p.declare(f'{strategy}_solver', solvers.DEFAULT_SOLVERS[strategy],
+                  solvers.SOLVER_HELP[strategy] + ' Switchable at run time (rebuilt off '
+                  'the control path).', choices=names)
     p.declare('lockstep_wait_timeout_s', 0.5, 'Lockstep only: longest wall-clock wait (s) '
               'of a tick for its samples; then it is computed with what is there (counted '
               'in stale_ticks; the supervisor judges how old that is, on sim time).',

@@ -22,6 +22,9 @@ CLOCK_TOPIC = '/clock'                  # rosgraph_msgs/Clock, simulated plant i
 #: published on every change and False at start (latched: :data:`READY_QOS`). The plant
 #: (and a hardware driver) holds the bike until it has seen True and a command after it.
 CONTROLLER_READY_TOPIC = 'controller/ready'
+#: rcl_interfaces/ParameterEvent, every node (ROS 2's own): each node's parameters when it
+#: declares them, and every change; a bag that has it knows how its nodes were set.
+PARAMETER_EVENTS_TOPIC = '/parameter_events'
 
 # Frames and joints (REP-103: x forward, y left, z up; the tilt is the roll about x).
 BASE_FRAME = 'base_link'
@@ -46,6 +49,7 @@ DIAG_KEY_RELEASED_AT = 'released_at_s'
 PLANT_NODE = 'plant'
 FILTER_NODE = 'imu_filter'
 CONTROLLER_NODE = 'controller'
+DRIVER_NODE = 'driver'
 
 #: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
 #: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable. The depth is
