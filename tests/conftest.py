@@ -120,7 +120,8 @@ _DOMAIN_ID, _DOMAIN_LOCKS = _claim_free_domains()
 os.environ['ROS_DOMAIN_ID'] = str(_DOMAIN_ID)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-from support import ProcessGroup  # noqa: E402
+from rwbike_bringup.probe import Probe  # noqa: E402
+from rwbike_bringup.processes import ProcessGroup  # noqa: E402
 
 _NO_WALL_CLOCK = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow],
                       print_blob=True)
@@ -189,7 +190,9 @@ def no_process_left_behind():
 
 @pytest.fixture
 def processes(tmp_path):
-    """Start installed executables as separate processes; all are stopped at teardown."""
+    """Start installed executables as separate processes
+    (:class:`rwbike_bringup.processes.ProcessGroup`, logs in the test's ``tmp_path``); all
+    are stopped at teardown, by pid."""
     group = ProcessGroup(tmp_path)
     try:
         yield group
@@ -199,14 +202,10 @@ def processes(tmp_path):
 
 @pytest.fixture
 def ros_node():
-    """An rclpy node in the test process (``support.TestNode``), shut down afterwards."""
-    import rclpy
-    from support import TestNode
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = TestNode(context)
+    """An rclpy node in the test process (:class:`rwbike_bringup.probe.Probe`), in this
+    session's domain, shut down afterwards."""
+    probe = Probe('test_probe')
     try:
-        yield node
+        yield probe
     finally:
-        node.close()
-        rclpy.try_shutdown(context=context)
+        probe.close()

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rwbike_bringup import cli, plots
-from rwbike_bringup.commands.analyze import analyze_bag, contract_run_topics
+from rwbike_bringup.analysis import analyze_bag, contract_run_topics
 from rwbike_control import closed_loop
 from rwbike_control.criteria import evaluate
 from rwbike_msgs_py import bag, contract, convert

@@ -416,8 +416,8 @@ def test_sigkilled_recorder_bag_is_recovered(tmp_path, processes, ros_node):
 
     deadline = time.monotonic() + 30
     while chunks_on_disk() < 3:
-        assert time.monotonic() < deadline, processes.dump_logs()
-        assert recorder.poll() is None, processes.dump_logs()
+        assert time.monotonic() < deadline, processes.log_tails()
+        assert recorder.poll() is None, processes.log_tails()
         publish(20)
     on_disk = sum(scan_mcap(mcap_file).topic_counts().values())
     publish(5)    # some more that may still be in the recorder's memory

@@ -22,8 +22,9 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64
-from support import executable
 
+from rwbike_bringup.probe import Probe
+from rwbike_bringup.processes import ProcessGroup, executable
 from rwbike_control.strategies import (
     DEFAULT_LMPC_SOLVER,
     DEFAULT_NMPC_SOLVER,
@@ -226,7 +227,7 @@ def test_start_up_on_a_compiled_solver_without_a_compiler_exits_with_the_reason(
     proc = start_controller(processes, {'strategy': 'nmpc', 'nmpc_solver': 'rti_c'},
                             env={'CC': '/nonexistent/bin/cc'})
     assert proc.wait(timeout=WAIT_S) == 2
-    out = processes.log_of(proc)
+    out = processes.log_text(proc)
     assert 'Traceback' not in out, out
     assert "no C compiler: '/nonexistent/bin/cc' not found" in out, out
 
@@ -286,18 +287,13 @@ def running_controller(tmp_path_factory):
 
     In a namespace of its own, so that the other tests of the module do not hear it.
     """
-    import rclpy
-    from support import ProcessGroup, TestNode
     group = ProcessGroup(tmp_path_factory.mktemp('controller'))
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    probe = TestNode(context, name='refusal_probe')
+    probe = Probe('refusal_probe')
     try:
         start_controller(group, remaps={'__ns': REFUSAL_NS})
         yield probe
     finally:
         probe.close()
-        rclpy.try_shutdown(context=context)
         group.stop_all()
 
 
@@ -332,7 +328,7 @@ def test_bad_params_file_exits_with_a_message(processes, tmp_path, params, words
     bad.write_text('\n'.join(lines) + '\n')
     proc = processes.start('rwbike_control', 'controller', params_file=bad)
     assert proc.wait(timeout=WAIT_S) == 2
-    out = processes.log_of(proc)
+    out = processes.log_text(proc)
     assert 'Traceback' not in out, out
     for word in words:
         assert word in out, (word, out)
@@ -375,7 +371,7 @@ def test_bad_samples_are_dropped_counted_and_logged_once_per_burst(processes, ro
     assert plant.estimates[-1][1][0] == pytest.approx(0.01)
     assert all(math.isfinite(v) for v in plant.voltages)
     assert proc.poll() is None
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert log.count('refused a sample') == 1, log
 
 
@@ -488,7 +484,7 @@ def test_signals_end_the_node_cleanly(processes, ros_node, sig):
     plant.wait_connected(plant.truth)
     plant.feed_until(lambda: len(plant.voltages) > 5, what='commands')
     assert processes.stop(proc, sig=sig) == 0
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert 'Traceback' not in log, log
 
 

@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from rwbike_bringup.commands.analyze import analyze_bag
+from rwbike_bringup.analysis import analyze_bag
 from rwbike_msgs_py import bag, contract, convert
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
@@ -109,7 +109,7 @@ def wait_balanced(processes, probe, watch: Watch, release_ns: int) -> np.ndarray
     end_ns = release_ns + convert.s_to_ns(BALANCE_S)
     probe.spin_until(lambda: watch.latest_ns() >= end_ns, timeout=RUN_WAIT_S,
                      what=f'{BALANCE_S:g} s of state/true after the release\n'
-                          + processes.dump_logs())
+                          + processes.log_tails())
     return watch.tilt_deg(end_ns - convert.s_to_ns(1.0), end_ns)
 
 
@@ -123,23 +123,23 @@ def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, s
             ros_node.spin_for(GAP_S)
         procs.append(start(processes, which, sensing))
     ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
-                        what='the plant letting go of the bike\n' + processes.dump_logs())
+                        what='the plant letting go of the bike\n' + processes.log_tails())
     release = watch.releases[0]
     held = [x for t, x in watch.truth if t < release]
     # The held bike: at its initial state until the release (the first samples seen).
     assert held and all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held), (
         f'{len(held)} held samples before the release at {release} ns (releases seen: '
         f'{watch.releases}); first state/true samples: {watch.truth[:2]}\n'
-        + processes.dump_logs())
+        + processes.log_tails())
     end = wait_balanced(processes, ros_node, watch, release)
     after = watch.tilt_deg(release, release + convert.s_to_ns(BALANCE_S))
     assert end.size > 50 and np.abs(end).max() < UPRIGHT_DEG, (
         f'|tilt| up to {np.abs(end).max():.3f}° at the end of {BALANCE_S:g} s (max '
-        f'{np.abs(after).max():.2f}° after the release)\n{processes.dump_logs()}')
+        f'{np.abs(after).max():.2f}° after the release)\n{processes.log_tails()}')
     assert watch.ready and watch.ready[-1] is True
     for proc in reversed(procs):
-        assert processes.stop(proc) == 0, processes.dump_logs()
-    assert 'Traceback' not in processes.dump_logs()
+        assert processes.stop(proc) == 0, processes.log_tails()
+    assert 'Traceback' not in processes.log_tails()
     watch.close()
 
 
@@ -150,7 +150,7 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
     start(processes, 'filter')
     plant = start(processes, 'plant')
     ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
-                        what='the first release\n' + processes.dump_logs())
+                        what='the first release\n' + processes.log_tails())
     first = watch.releases[0]
     ros_node.spin_until(lambda: watch.latest_ns() >= first + convert.s_to_ns(3.0),
                         timeout=RUN_WAIT_S, what='3 s balanced')
@@ -161,7 +161,7 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
     seen = len(watch.truth)
     start(processes, 'plant')
     ros_node.spin_until(lambda: len(watch.releases) >= 2, timeout=START_WAIT_S,
-                        what='the second plant letting go\n' + processes.dump_logs())
+                        what='the second plant letting go\n' + processes.log_tails())
     second = watch.releases[1]
     assert second > first and watch.held_s[1] >= DEFAULT_MIN_HOLD_S
     # Held samples of the new plant that reached the test (discovery of the new process may
@@ -169,7 +169,7 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
     restarted = [x for t, x in watch.truth[seen:] if t < second]
     assert all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in restarted)
     end = wait_balanced(processes, ros_node, watch, second)
-    assert np.abs(end).max() < UPRIGHT_DEG, processes.dump_logs()
+    assert np.abs(end).max() < UPRIGHT_DEG, processes.log_tails()
     watch.close()
 
 
@@ -183,12 +183,12 @@ def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, 
     ros_node.spin_for(GAP_S)
     plant = start(processes, 'plant')
     ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
-                        what='the release\n' + processes.dump_logs())
+                        what='the release\n' + processes.log_tails())
     release = watch.releases[0]
     ros_node.spin_until(lambda: watch.latest_ns() >= release + convert.s_to_ns(3.0),
                         timeout=RUN_WAIT_S, what='3 s after the release')
     for proc in (plant, controller, recorder):
-        assert processes.stop(proc) == 0, processes.dump_logs()
+        assert processes.stop(proc) == 0, processes.log_tails()
     truth = [m for m in bag.read_messages(out, ['/' + contract.TRUE_STATE_TOPIC], decode=True)]
     first = truth[0].message
     # The first sample in the bag is the held bike at its initial state, wheel at rest.

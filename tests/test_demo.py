@@ -20,8 +20,9 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from rwbike_bringup import study
+from rwbike_bringup.analysis import analyze_bag
 from rwbike_bringup.cli import main as rwbike_main
+from rwbike_bringup.study import spec
 from rwbike_msgs_py import bag
 
 WORKSPACE = Path(__file__).resolve().parents[1]
@@ -36,8 +37,8 @@ PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 STUDY_TIMEOUT_S = 240
 #: state/true samples of a 3 s run: the held bike from 1 s (1.5 s, the plant's minimum hold),
 #: then the run from t_0 = 2.5 s, at 100 Hz, both ends included.
-TRUTH_SAMPLES = int(round((study.MIN_HOLD_S + 3.0) * 100)) + 1
-PERIODS = int(round((study.MIN_HOLD_S + 3.0) * 100))
+TRUTH_SAMPLES = int(round((spec.MIN_HOLD_S + 3.0) * 100)) + 1
+PERIODS = int(round((spec.MIN_HOLD_S + 3.0) * 100))
 
 
 @pytest.fixture(scope='module')
@@ -143,7 +144,7 @@ def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
     cal = entry['filter_calibration']
     if 'imu' in run:
         assert cal['state'] == 'done' and cal['t_s'] < 0.0
-        assert cal['gyro_bias_x_rad_s'] == pytest.approx(study.PLANT_GYRO_BIAS_RAD_S,
+        assert cal['gyro_bias_x_rad_s'] == pytest.approx(spec.PLANT_GYRO_BIAS_RAD_S,
                                                         abs=0.002)
     else:
         assert cal is None
@@ -233,7 +234,7 @@ def test_bad_arguments_are_refused_by_argparse(capsys, args, message):
 ])
 def test_study_runs_refuses_bad_scenarios(kwargs, message):
     with pytest.raises(ValueError, match=re.escape(message)):
-        study.study_runs(**kwargs)
+        spec.study_runs(**kwargs)
 
 
 @pytest.mark.parametrize('kwargs, message', [
@@ -243,7 +244,7 @@ def test_study_runs_refuses_bad_scenarios(kwargs, message):
 ])
 def test_study_settings_refuse_bad_values(kwargs, message):
     with pytest.raises(ValueError, match=re.escape(message)):
-        study.StudySettings(**kwargs)
+        spec.StudySettings(**kwargs)
 
 
 def test_a_folder_that_is_not_a_study_is_not_replaced(capsys, tmp_path):
@@ -257,7 +258,7 @@ def test_a_folder_that_is_not_a_study_is_not_replaced(capsys, tmp_path):
 
 
 def test_the_study_runs_every_scenario_once():
-    runs = study.study_runs()
+    runs = spec.study_runs()
     assert len(runs) == 18 and len({r.name for r in runs}) == 18
     assert runs[0].name == 'lqr-ideal-1deg' and runs[-1].name == 'nmpc-imu-3deg'
     assert all(r.periods == 300 for r in runs)
@@ -282,10 +283,9 @@ def test_reference_bags_open_with_rosbags_and_mcap(strategy):
 
 @pytest.mark.parametrize('strategy', ['lqr', 'lmpc', 'nmpc'])
 def test_reference_bags_agree_with_table_2(reference_results, strategy):
-    from rwbike_bringup.commands.analyze import analyze_bag
     report, _ = analyze_bag(REFERENCE / f'{strategy}-ideal-1deg')
     assert report['t0_source'] == 'release' and report['held_s'] == pytest.approx(
-        study.MIN_HOLD_S)   # measured from the release of the held bike
+        spec.MIN_HOLD_S)   # measured from the release of the held bike
     for name, paper in zip(CRITERIA, TABLE2[strategy]):
         assert _within(report['criteria'][name], paper), (name, report['criteria'][name])
 

@@ -209,9 +209,9 @@ def publish_push(probe, obs, pub, msg, count: int) -> None:
 def wait_recorder(processes, recorder, topics, what: str) -> None:
     """Until the recorder's log says it subscribed to every topic in ``topics``."""
     end = time.monotonic() + WAIT_S
-    while not all(f'subscribed to {_abs(t)} (' in processes.log_of(recorder) for t in topics):
-        assert recorder.poll() is None, processes.dump_logs()
-        assert time.monotonic() < end, f'recorder after {what}\n{processes.dump_logs()}'
+    while not all(f'subscribed to {_abs(t)} (' in processes.log_text(recorder) for t in topics):
+        assert recorder.poll() is None, processes.log_tails()
+        assert time.monotonic() < end, f'recorder after {what}\n{processes.log_tails()}'
         time.sleep(0.05)
 
 
@@ -330,7 +330,7 @@ class LockstepRun:
 
     def logs(self) -> str:
         return '\n'.join(f'--- {n} ---\n{self.loop.log_text(n)[-3000:]}'
-                         for n in self.loop.processes) + self.processes.dump_logs()
+                         for n in self.loop.processes) + self.processes.log_tails()
 
 
 def read_bag(path, topics=None) -> list[bag.BagMessage]:
@@ -382,9 +382,8 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         # Restarted under a balancing bike, the filter must not calibrate again: a new
         # calibration would wait for a bike at rest, and the controller does not act on a
         # calibrating filter (docs/nodes.md). So, as a user would, without it.
-        processes.start_cmd(run.loop.commands['imu_filter']
-                            + ['-p', 'calibration_duration_s:=0.0'],
-                            label='imu_filter_restarted')
+        processes.start_command('imu_filter_restarted', run.loop.commands['imu_filter']
+                                + ['-p', 'calibration_duration_s:=0.0'])
 
         def rearmed():
             k_f = fault()[0]

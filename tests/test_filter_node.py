@@ -139,7 +139,7 @@ def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, r
     assert d['accepted'] == '11'
     ros_node.spin_for(0.3)
     assert len(raw.out) == 11 and proc.poll() is None
-    assert 'sample refused' in processes.log_of(proc)
+    assert 'sample refused' in processes.log_text(proc)
 
 
 def test_time_going_back_resets_the_filter_and_a_replay_is_filtered_again(processes,
@@ -159,7 +159,7 @@ def test_time_going_back_resets_the_filter_and_a_replay_is_filtered_again(proces
                         what='the replay in /diagnostics')
     assert raw.diag['resets'] == '1' and raw.diag['rejected'] == '0'
     assert raw.diag['dropped_non_finite_output'] == '0'
-    assert 'filter reset' in processes.log_of(proc)
+    assert 'filter reset' in processes.log_text(proc)
 
 
 def _set(probe, client, name, value):
@@ -220,7 +220,7 @@ def test_signals_end_the_filter_cleanly(processes, ros_node, sig):
     raw.wait_for_filter()
     raw.send_static(0.05, 20)
     assert processes.stop(proc, sig) == 0
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert 'Traceback' not in log, log
 
 
@@ -228,7 +228,7 @@ def test_bad_start_up_parameter_ends_with_a_clear_message(processes):
     proc = processes.start('rwbike_imu', 'complementary_filter',
                            params={'time_constant_s': -2.0})
     assert proc.wait(timeout=20) == 2
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert 'time_constant_s refused at start-up' in log and 'Traceback' not in log, log
 
 
@@ -260,7 +260,7 @@ def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ro
         or 'tilt drift' in refused[0][1]['calibration_last_refusal']
     done = next(v for _, v in raw.changes if v['calibration'] == 'done')
     assert float(done['gyro_bias_x_rad_s']) == pytest.approx(0.01, abs=0.002)
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert 'calibration window 1 refused' in log and 'trying again' in log, log
     assert 'calibrated at' in log
 
@@ -311,7 +311,7 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
         'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
     ros_node.spin_until(lambda: plant.poll() is not None, timeout=90,
                         what='the lockstep run to end')
-    assert plant.returncode == 0, processes.dump_logs()
+    assert plant.returncode == 0, processes.log_tails()
 
     release = 150                     # the default minimum hold, 1.5 s
     boundaries = [T0_NS + k * 10_000_000 for k in range(release + 201)]

@@ -20,9 +20,9 @@ import serial
 from diagnostic_msgs.msg import DiagnosticStatus
 from hardware_support import WAIT_S, Watcher, read_csv, released_rows
 from std_msgs.msg import Float64
-from support import executable
 from test_system import set_parameter
 
+from rwbike_bringup.processes import executable
 from rwbike_msgs_py import contract, convert
 from rwbike_plant import protocol
 from rwbike_plant import protocol_units as units
@@ -40,7 +40,7 @@ def start_fake(processes, watcher, link, *args):
     """Start fake_mcu on ``link`` and wait until the link is there."""
     proc = processes.start('rwbike_plant', 'fake_mcu', '--link', str(link), *args)
     watcher.wait(lambda: link.is_symlink() or proc.poll() is not None, 'the fake MCU\'s link')
-    assert proc.poll() is None, processes.log_of(proc)
+    assert proc.poll() is None, processes.log_text(proc)
     return proc
 
 
@@ -91,7 +91,7 @@ def test_link_faults_are_dropped_and_counted_never_published(processes, watcher,
                    ('crc_errors', 'framing_errors', 'lost_frames')) and len(watcher.imu) > 300
     watcher.wait(counted, 'faults counted by the driver')
     processes.stop(fake, signal.SIGTERM)   # flushes the frame log
-    assert driver.poll() is None, processes.log_of(driver)
+    assert driver.poll() is None, processes.log_text(driver)
     sent_imu, sent_wheel = set(), set()
     with open(frames_log) as f:
         for row in csv.DictReader(f):
@@ -110,7 +110,7 @@ def test_link_faults_are_dropped_and_counted_never_published(processes, watcher,
                                  for m in watcher.wheel)
     stamps = [convert.stamp_to_ns(m.header.stamp) for m in watcher.imu]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
-    assert 'Traceback' not in processes.log_of(driver)
+    assert 'Traceback' not in processes.log_text(driver)
 
 
 def test_a_newer_protocol_version_is_refused_and_named(processes, watcher, tmp_path):
@@ -125,18 +125,18 @@ def test_a_newer_protocol_version_is_refused_and_named(processes, watcher, tmp_p
     assert watcher.imu == [] and watcher.wheel == []
     assert watcher.driver_value('connections') == '1'   # refused, but not silent
     assert 'refused a frame of protocol version 2: this driver speaks version 1' in \
-        processes.log_of(driver)
+        processes.log_text(driver)
 
 
 def test_a_missing_port_is_retried_until_the_device_comes(processes, watcher, tmp_path):
     link = tmp_path / 'tty'
     driver = start_driver(processes, link, reconnect_max_s=0.5)
-    watcher.wait(lambda: 'does not exist' in processes.log_of(driver)
+    watcher.wait(lambda: 'does not exist' in processes.log_text(driver)
                  and watcher.driver() is not None, 'the driver saying the port is missing')
     assert watcher.driver()[1].startswith('not connected')
     start_fake(processes, watcher, link)
     watcher.wait(lambda: len(watcher.imu) >= 10, 'samples once the device is there')
-    log = processes.log_of(driver)
+    log = processes.log_text(driver)
     assert f'serial port {link} does not exist' in log and 'retrying in' in log
     assert 'Traceback' not in log and driver.poll() is None
 
@@ -148,12 +148,12 @@ def test_a_busy_port_is_retried_until_it_is_free(processes, watcher, tmp_path):
     try:
         driver = start_driver(processes, link, reconnect_max_s=0.5)
         watcher.wait(lambda: 'is busy: another program has it open' in
-                     processes.log_of(driver), 'the driver saying the port is busy')
+                     processes.log_text(driver), 'the driver saying the port is busy')
         assert watcher.imu == []
     finally:
         other.close()
     watcher.wait(lambda: len(watcher.imu) >= 10, 'samples once the port is free')
-    assert 'Traceback' not in processes.log_of(driver)
+    assert 'Traceback' not in processes.log_text(driver)
 
 
 def test_the_driver_reconnects_when_the_device_disappears_and_returns(processes, watcher,
@@ -173,7 +173,7 @@ def test_the_driver_reconnects_when_the_device_disappears_and_returns(processes,
     assert driver.poll() is None and watcher.driver_value('connections') == '2'
     stamps = [convert.stamp_to_ns(m.header.stamp) for m in watcher.imu]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
-    log = processes.log_of(driver)
+    log = processes.log_text(driver)
     assert 'lost: the device disappeared' in log and 'Traceback' not in log
 
 
@@ -255,7 +255,7 @@ def test_bad_parameters_stop_the_driver_with_a_clear_message(processes, tmp_path
                                                             message):
     proc = start_driver(processes, tmp_path / 'tty', **params)
     assert proc.wait(timeout=WAIT_S) == 2
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert re.search(message, log) and 'Traceback' not in log
 
 
@@ -281,8 +281,8 @@ def test_driver_and_fake_end_cleanly(processes, watcher, tmp_path, sig):
     assert processes.stop(driver, sig) == 0 and processes.stop(fake, sig) == 0
     assert not link.exists()
     for proc in (driver, fake):
-        assert 'Traceback' not in processes.log_of(proc)
-    assert 'fake_mcu: stopped' in processes.log_of(fake)
+        assert 'Traceback' not in processes.log_text(proc)
+    assert 'fake_mcu: stopped' in processes.log_text(fake)
     assert read_csv(tmp_path / 'none.csv') == []
 
 

@@ -144,7 +144,7 @@ class Stack:
             polled[0] = now
             for name, proc in (('driver', self.driver), ('filter', self.filter),
                                ('controller', self.controller), ('fake_mcu', self.fake)):
-                assert proc.poll() is None, f'{name} died\n{self.processes.dump_logs()}'
+                assert proc.poll() is None, f'{name} died\n{self.processes.log_tails()}'
             return run_time_s(self.truth) >= seconds
         self.watch.wait(done, f'{seconds:g} s of balancing', timeout=WAIT_S + 2 * seconds)
 
@@ -176,7 +176,7 @@ def judge(stack: Stack, rows: list[dict], label: str) -> None:
     t = np.array([float(r['time_s']) for r in rows])
     t -= t[0]
     tilt = np.array([tilt_deg(r) for r in rows])
-    logs = stack.processes.dump_logs()
+    logs = stack.processes.log_tails()
     top = np.abs(tilt).max()
     assert top < stack.tilt + 0.5, f'{label}: |tilt| up to {top:.2f}°\n{logs}'
     tail = np.abs(tilt[t >= t[-1] - 1.0]).max()
@@ -264,6 +264,6 @@ def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_nod
     finally:
         stack.stop()
     for proc in (stack.driver, stack.filter, stack.controller):
-        assert 'Traceback' not in processes.log_of(proc)
+        assert 'Traceback' not in processes.log_text(proc)
     if not_judged:
         pytest.skip('; '.join(not_judged))

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from rwbike_bringup import loop
+from rwbike_bringup.nodes import NODES
+from rwbike_bringup.processes import config_dir, executable
 
 
 @pytest.mark.parametrize('mode,sensing', [('lockstep', 'imu'), ('lockstep', 'ideal'),
@@ -18,10 +20,10 @@ def test_commands_use_the_installed_executables_and_params_files(mode, sensing):
                               else ['controller', 'plant'])
     sim_time = 'true' if mode == 'lockstep' else 'false'
     for name, argv in commands.items():
-        package, exe, params_file = loop.NODES[name]
-        assert argv[0] == str(loop.executable(package, exe))
+        spec = NODES[name]
+        assert argv[0] == str(executable(spec.package, spec.executable))
         # The params file first, the run's choices after it (the later value wins).
-        assert argv[1:4] == ['--ros-args', '--params-file', str(loop.config_dir() / params_file)]
+        assert argv[1:4] == ['--ros-args', '--params-file', str(config_dir() / spec.params_file)]
         assert Path(argv[3]).is_file()
     assert f'use_sim_time:={sim_time}' in commands['controller']
     assert {'sensing:=' + sensing, 'strategy:=nmpc'} <= set(commands['controller'])

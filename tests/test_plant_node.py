@@ -100,8 +100,8 @@ def lockstep_params(**extra):
 def run_to_end(processes, probe, proc, ctrl, periods, timeout=20.0):
     probe.spin_until(lambda: proc.poll() is not None and len(ctrl.truth) >= periods + 1,
                      timeout=timeout, what=f'{periods} lockstep periods and the plant exit')
-    assert proc.returncode == 0, processes.dump_logs()
-    assert 'Traceback' not in processes.log_of(proc)
+    assert proc.returncode == 0, processes.log_tails()
+    assert 'Traceback' not in processes.log_text(proc)
 
 
 def offline(preset, x0, voltages, disturbance=lambda k: 0.0):
@@ -217,7 +217,7 @@ def test_lockstep_nan_command_is_refused_and_the_plant_keeps_waiting(processes, 
     run_to_end(processes, ros_node, proc, ctrl, periods=10)
     expected = offline('paper', [math.radians(2.0), 0, 0, 0], ctrl.commands[:10])
     np.testing.assert_allclose(np.array([x for _, x in ctrl.truth]), expected, atol=1e-9)
-    assert 'command refused' in processes.log_of(proc)
+    assert 'command refused' in processes.log_text(proc)
 
 
 def test_realtime_watchdog_clipping_and_rejection_in_diagnostics(processes, ros_node):
@@ -307,7 +307,7 @@ def test_lockstep_holds_the_bike_until_ready_and_lets_go_on_a_boundary(processes
         hold_until_controller=True, min_hold_s=0.2, duration_s=0.2, noise_seed=4))
     ros_node.spin_until(lambda: proc.poll() is not None, timeout=30, what='the plant exit')
     ros_node.spin_for(0.2)
-    assert proc.returncode == 0 and 'Traceback' not in processes.log_of(proc)
+    assert proc.returncode == 0 and 'Traceback' not in processes.log_text(proc)
     report = [d for d in diags if d[3].get('report') == 'release']
     assert len(report) == 1, diags
     stamp, level, message, values = report[0]
@@ -334,7 +334,7 @@ def test_lockstep_holds_the_bike_until_ready_and_lets_go_on_a_boundary(processes
     assert diags[-1][3]['phase'] == 'finished' and float(diags[-1][3]['elapsed_s']) == \
         pytest.approx(0.2)
     assert int(diags[-1][3]['period']) == release_k + 20
-    assert 'let go of the bike at t = ' in processes.log_of(proc)
+    assert 'let go of the bike at t = ' in processes.log_text(proc)
 
 
 def test_held_samples_are_a_bike_at_rest_and_the_filter_can_calibrate(processes, ros_node):
@@ -438,7 +438,7 @@ def test_signals_end_the_plant_cleanly(processes, ros_node, mode, sig):
     proc = processes.start('rwbike_plant', 'sim', params={'mode': mode})
     ros_node.spin_until(lambda: len(ctrl.truth) >= 5, timeout=20, what='the plant running')
     assert processes.stop(proc, sig) == 0
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert 'Traceback' not in log, log
 
 
@@ -451,5 +451,5 @@ def test_signals_end_the_plant_cleanly(processes, ros_node, mode, sig):
 def test_bad_start_up_parameters_end_with_a_clear_message(processes, params, message):
     proc = processes.start('rwbike_plant', 'sim', params=params)
     assert proc.wait(timeout=20) == 2
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert message in log and 'Traceback' not in log, log

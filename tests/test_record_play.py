@@ -58,7 +58,7 @@ def _wait_recorded(probe, bag_dir, expected: dict, proc=None, processes=None):
     """Spin until the recorder's (unclosed) file holds at least ``expected`` per topic."""
     def done():
         if proc is not None and proc.poll() is not None:
-            raise AssertionError('recorder ended early:\n' + processes.log_of(proc))
+            raise AssertionError('recorder ended early:\n' + processes.log_text(proc))
         have = bag.readable_messages(_mcap_file(bag_dir))
         return all(have.get(t, 0) >= n for t, n in expected.items())
     probe.spin_until(done, timeout=MATCH_TIMEOUT_S, what=f'{expected} in {bag_dir}')
@@ -67,15 +67,15 @@ def _wait_recorded(probe, bag_dir, expected: dict, proc=None, processes=None):
 def _wait_ready(processes, proc, timeout_s=MATCH_TIMEOUT_S):
     """Wait (wall clock) until the recorder says it is recording."""
     end = time.monotonic() + timeout_s
-    while 'recording ' not in processes.log_of(proc):
-        assert proc.poll() is None, processes.log_of(proc)
-        assert time.monotonic() < end, 'the recorder did not start:\n' + processes.log_of(proc)
+    while 'recording ' not in processes.log_text(proc):
+        assert proc.poll() is None, processes.log_text(proc)
+        assert time.monotonic() < end, 'the recorder did not start:\n' + processes.log_text(proc)
         time.sleep(0.05)
 
 
 def _stop_cleanly(processes, proc, sig=signal.SIGINT):
     rc = processes.stop(proc, sig)
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert rc == 0, log
     assert 'Traceback' not in log, log
     return log
@@ -218,7 +218,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, tmp_path):
     bag.write_bag(out, [bag.TopicSpec('/x', bag.FLOAT64)], [('/x', 1, bag.float64_cdr(1.0))])
     rec = _record(processes, out, '--all')
     assert rec.wait(timeout=30) == 2
-    log = processes.log_of(rec)
+    log = processes.log_text(rec)
     assert f'{out} exists already' in log and '--overwrite' in log and 'Traceback' not in log
     assert bag.bag_info(out).message_count == 1  # untouched
 
@@ -231,7 +231,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, tmp_path):
     (out / 'notes.txt').write_text('mine')
     rec = _record(processes, out, '--all', '--overwrite')
     assert rec.wait(timeout=30) == 2
-    assert 'not part of a bag' in processes.log_of(rec)
+    assert 'not part of a bag' in processes.log_text(rec)
     assert (out / 'notes.txt').exists()
 
 
@@ -243,7 +243,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, tmp_path):
 def test_recorder_usage_errors(processes, tmp_path, args, message):
     rec = _record(processes, tmp_path / 'x', *args)
     assert rec.wait(timeout=30) == 2
-    assert message in processes.log_of(rec)
+    assert message in processes.log_text(rec)
     assert not (tmp_path / 'x').exists()
 
 
@@ -289,7 +289,7 @@ def test_record_play_record_gives_the_same_messages(processes, ros_node, tmp_pat
 
     rec = _record(processes, second, *topics)
     player = _play(processes, first, '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
-    assert player.wait(timeout=60) == 0, processes.log_of(player)
+    assert player.wait(timeout=60) == 0, processes.log_text(player)
     _wait_recorded(ros_node, second, expected, rec, processes)
     _stop_cleanly(processes, rec)
     original = [(m.topic, m.data) for m in bag.read_messages(first)]
@@ -311,7 +311,7 @@ def test_rate_two_halves_the_span_of_log_times(processes, ros_node, tmp_path):
     rec = _record(processes, replay, contract.VOLTAGE_TOPIC)
     player = _play(processes, source, '--rate', '2', '--wait-for-subscribers',
                    str(MATCH_TIMEOUT_S))
-    assert player.wait(timeout=60) == 0, processes.log_of(player)
+    assert player.wait(timeout=60) == 0, processes.log_text(player)
     _wait_recorded(ros_node, replay, {'/motor/voltage_cmd': 41}, rec, processes)
     _stop_cleanly(processes, rec)
     info = bag.bag_info(replay)
@@ -339,7 +339,7 @@ def test_clock_drives_a_timer_on_sim_time(processes, ros_node, tmp_path):
         player = _play(processes, source, '--clock', '50', '--wait-for-subscribers',
                        str(MATCH_TIMEOUT_S), '--min-subscribers', '2')
         ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-        assert player.returncode == 0, processes.log_of(player)
+        assert player.returncode == 0, processes.log_text(player)
         # What the player sent last can be taken a while after it ended (a loaded machine).
         ros_node.wait(lambda: len(received) >= 21 and fired and fired[-1] >= 6_500_000_000,
                       timeout=MATCH_TIMEOUT_S)
@@ -368,7 +368,7 @@ def test_player_refuses_bad_input(processes, tmp_path):
     for args, message in cases:
         player = processes.start('rwbike_msgs_py', 'play', *args)
         assert player.wait(timeout=30) == 2
-        log = processes.log_of(player)
+        log = processes.log_text(player)
         assert message in log and 'Traceback' not in log, log
 
 
@@ -400,7 +400,7 @@ def test_player_topics_and_start_offset(processes, ros_node, tmp_path):
     player = _play(processes, source, '--topics', contract.VOLTAGE_TOPIC, '--start-offset',
                    '0.1', '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
     ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-    assert player.returncode == 0, processes.log_of(player)
+    assert player.returncode == 0, processes.log_text(player)
     ros_node.wait(lambda: len(volts) >= 4, timeout=MATCH_TIMEOUT_S)   # taken after its end
     assert [m.data for m in volts] == [2.0, 3.0, 4.0, 5.0]  # from 0.1 s into the bag on
     assert states == []

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from rwbike_bringup.recover_ros import Probe, lockstep_run
+from rwbike_bringup.probe import Probe
+from rwbike_bringup.recover_ros import lockstep_run
 
 pytestmark = pytest.mark.system
 

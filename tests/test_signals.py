@@ -1,12 +1,12 @@
 """Ctrl-C and SIGTERM end every executable cleanly, however many arrive and whenever.
 
 Each executable is started as ``ros2 run`` starts it (installed script, a session of its
-own, :class:`support.ProcessGroup`), then signalled in the patterns users and tools produce:
-one SIGINT; two at once; a burst; the terminal's Ctrl-C to the process group followed by
-``ros2 launch``'s own SIGINT to the pid; SIGTERM; SIGINT then SIGTERM (launch escalating);
-and a storm of SIGINTs until the process is gone, which is sure to reach it during
-``destroy_node``, rclpy's shutdown and the interpreter's finalization. The moments are
-conditions seen in the process's output: ``building`` is rcl's debug line for the node's
+own, :class:`rwbike_bringup.processes.ProcessGroup`), then signalled in the patterns users
+and tools produce: one SIGINT; two at once; a burst; the terminal's Ctrl-C to the process
+group followed by ``ros2 launch``'s own SIGINT to the pid; SIGTERM; SIGINT then SIGTERM
+(launch escalating); and a storm of SIGINTs until the process is gone, which is sure to
+reach it during ``destroy_node``, rclpy's shutdown and the interpreter's finalization. The
+moments are conditions seen in the process's output: ``building`` is rcl's debug line for the node's
 creation (the node's constructor is still running: the controller builds its strategies
 then), ``running`` the node's own start-up line, and ``finishing`` (the plant) its line
 saying its ``duration_s`` is over. The verdict: exit status 0, and no traceback, error or
@@ -22,6 +22,7 @@ import time
 
 import pytest
 
+from rwbike_bringup.nodes import NODES
 from rwbike_msgs_py import bag
 
 pytestmark = pytest.mark.timeout(120)
@@ -33,14 +34,17 @@ GAP_S = 0.005
 #: Output of rcl's debug log when a node is created (``--log-level rcl:=debug``).
 BUILDING_LINE = '[rcl]: Initializing node'
 
-#: Executable -> (package, node's own start-up line).
-EXECUTABLES = {
-    'sim': ('rwbike_plant', '[plant]: plant: '),
-    'complementary_filter': ('rwbike_imu', '[imu_filter]: complementary filter: '),
-    'controller': ('rwbike_control', '; supervisor: '),
-    'record': ('rwbike_msgs_py', '[rwbike_recorder]: recording '),
-    'play': ('rwbike_msgs_py', '[rwbike_player]: playing '),
+#: Node (key of the table of nodes) -> its own start-up line.
+START_LINES = {
+    'plant': '[plant]: plant: ',
+    'imu_filter': '[imu_filter]: complementary filter: ',
+    'controller': '; supervisor: ',
+    'recorder': '[rwbike_recorder]: recording ',
+    'player': '[rwbike_player]: playing ',
 }
+#: Executable -> (package, node's own start-up line).
+EXECUTABLES = {NODES[key].executable: (NODES[key].package, line)
+               for key, line in START_LINES.items()}
 
 
 def _kill(pid: int, sig: int = signal.SIGINT) -> None:
@@ -113,9 +117,9 @@ def _start(processes, tmp_path, exe: str, *ros_args: str):
 
 def _wait_for_line(processes, proc, text: str) -> None:
     end = time.monotonic() + WAIT_S
-    while text not in processes.log_of(proc):
-        assert proc.poll() is None, f'ended before {text!r}:\n{processes.log_of(proc)}'
-        assert time.monotonic() < end, f'no {text!r} yet:\n{processes.log_of(proc)}'
+    while text not in processes.log_text(proc):
+        assert proc.poll() is None, f'ended before {text!r}:\n{processes.log_text(proc)}'
+        assert time.monotonic() < end, f'no {text!r} yet:\n{processes.log_text(proc)}'
         time.sleep(0.01)
 
 
@@ -124,8 +128,8 @@ def _assert_clean_exit(processes, proc) -> None:
         rc = proc.wait(timeout=WAIT_S)
     except Exception:
         raise AssertionError('still running after the signals:\n'
-                             + processes.log_of(proc)) from None
-    log = processes.log_of(proc)
+                             + processes.log_text(proc)) from None
+    log = processes.log_text(proc)
     bad = [line for line in log.splitlines()
            if 'Traceback' in line or 'error' in line.lower() or '[FATAL]' in line]
     assert rc == 0 and not bad, f'exit status {rc}, {bad}:\n{log}'
@@ -167,7 +171,7 @@ def test_the_plant_ends_its_run_by_itself_with_status_0(processes, tmp_path):
 @pytest.mark.parametrize('exe', ['sim', 'complementary_filter', 'controller'])
 def test_ros_arguments_rcl_cannot_parse_are_refused_in_one_line(processes, tmp_path, exe):
     proc = _start(processes, tmp_path, exe, '-p', 'no_value_given')
-    assert proc.wait(timeout=WAIT_S) == 2, processes.log_of(proc)
-    log = processes.log_of(proc)
+    assert proc.wait(timeout=WAIT_S) == 2, processes.log_text(proc)
+    log = processes.log_text(proc)
     assert f"{exe}: error: failed to initialize rcl: Couldn't parse parameter override rule: " \
            "'-p no_value_given'" in log and 'Traceback' not in log, log

@@ -4,20 +4,19 @@ executables where ``ros2 run`` looks for them."""
 import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 from catkin_pkg.package import parse_package
-from support import WORKSPACE, executable
 
+from rwbike_bringup.nodes import NODES
+from rwbike_bringup.processes import executable
+
+WORKSPACE = Path(__file__).resolve().parents[1]
 PACKAGES = ('rwbike_msgs_py', 'rwbike_plant', 'rwbike_imu', 'rwbike_control', 'rwbike_bringup')
-EXECUTABLES = [
-    ('rwbike_plant', 'sim'),
-    ('rwbike_imu', 'complementary_filter'),
-    ('rwbike_control', 'controller'),
-    ('rwbike_msgs_py', 'record'),
-    ('rwbike_msgs_py', 'play'),
-    ('rwbike_bringup', 'rwbike'),
-]
+#: Every executable of the table of nodes, and the ``rwbike`` command.
+EXECUTABLES = [(spec.package, spec.executable) for spec in NODES.values()] + [
+    ('rwbike_bringup', 'rwbike')]
 
 
 def test_colcon_lists_every_package_as_ament_python():

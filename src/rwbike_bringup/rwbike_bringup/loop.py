@@ -11,11 +11,13 @@ params file of ``share/rwbike_bringup/config/`` and the run's choices on top::
     controller: rwbike_control/controller --ros-args --params-file config/controller.yaml \\
                     -p use_sim_time:=true -p sensing:=imu -p strategy:=lqr
 
-(the filter only for ``sensing='imu'``; ``use_sim_time`` is true in lockstep). From a
-shell, ``python -m rwbike_bringup.loop --print ...`` prints those command lines and
+(the filter only for ``sensing='imu'``; ``use_sim_time`` is true in lockstep). The nodes
+are those of :data:`rwbike_bringup.nodes.LOOP`; the processes are started and stopped by
+:class:`rwbike_bringup.processes.ProcessGroup`. From a shell,
+``python -m rwbike_bringup.loop --print ...`` prints those command lines and
 ``python -m rwbike_bringup.loop --mode lockstep --duration 4`` runs them until the plant
 finishes (or Ctrl-C). Programs use :func:`start_loop`, which returns a :class:`Loop` that
-stops its processes by pid.
+stops its processes by pid; ``docs/nodes.md`` (Starting the loop) has the whole story.
 """
 
 from __future__ import annotations
@@ -23,68 +25,20 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shlex
-import signal
 import subprocess
 import sys
-import time
 from collections.abc import Mapping
 from pathlib import Path
 
+from rwbike_bringup.nodes import LOOP
+from rwbike_bringup.processes import ProcessGroup, node_command, shell_line
 from rwbike_control.sensing import SENSING_MODES as SENSING
 from rwbike_control.strategies import STRATEGIES
 from rwbike_plant.sim_params import MODES
 
-#: (package, executable, params file) of each node of the loop, in start order.
-NODES = {
-    'controller': ('rwbike_control', 'controller', 'controller.yaml'),
-    'imu_filter': ('rwbike_imu', 'complementary_filter', 'imu_filter.yaml'),
-    'plant': ('rwbike_plant', 'sim', 'plant.yaml'),
-}
-
-
-def config_dir() -> Path:
-    """``share/rwbike_bringup/config`` of the installed package (the default params files)."""
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory('rwbike_bringup')) / 'config'
-
-
-def executable(package: str, name: str) -> Path:
-    """The installed executable ``lib/<package>/<name>``, found like ``ros2 run`` does."""
-    from ament_index_python.packages import get_package_prefix
-    path = Path(get_package_prefix(package)) / 'lib' / package / name
-    if not path.exists():
-        raise ValueError(f'{path} is not installed (build the workspace first)')
-    return path
-
-
-def _param_text(value) -> str:
-    """A parameter value as ``-p name:=<text>`` needs it (YAML: doubles keep their point)."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f'parameter value {value!r} is not finite')
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return '[' + ','.join(_param_text(v) for v in value) + ']'
-    return str(value)
-
-
-def ros_arguments(params_file: Path | None, params: Mapping[str, object],
-                  namespace: str | None = None, remaps: Mapping[str, str] | None = None
-                  ) -> list[str]:
-    """``--ros-args`` with a params file, ``-p`` overrides (later wins), namespace, remaps."""
-    args = ['--ros-args']
-    if params_file is not None:
-        args += ['--params-file', str(params_file)]
-    for name, value in params.items():
-        args += ['-p', f'{name}:={_param_text(value)}']
-    if namespace:
-        args += ['-r', f'__ns:={namespace}']
-    for src, dst in (remaps or {}).items():
-        args += ['-r', f'{src}:={dst}']
-    return args
+#: The loop's choices (this module's and the launch file's arguments): the plant's mode,
+#: the controller's sensing and initial strategy; the first of each is the default.
+LOOP_CHOICES = {'mode': MODES, 'sensing': SENSING, 'strategy': STRATEGIES}
 
 
 def loop_commands(mode: str, sensing: str = 'imu', strategy: str = 'lqr',
@@ -132,7 +86,6 @@ def loop_commands(mode: str, sensing: str = 'imu', strategy: str = 'lqr',
     for value, what in ((initial_tilt_deg, 'initial_tilt_deg'), (duration_s, 'duration_s')):
         if not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ValueError(f'{what} must be a finite number, got {value!r}')
-    configs = config_dir() if configs is None else Path(configs)
     sim_time = mode == 'lockstep'
     overrides = {
         'plant': {'mode': mode, 'initial_tilt_deg': float(initial_tilt_deg),
@@ -143,18 +96,14 @@ def loop_commands(mode: str, sensing: str = 'imu', strategy: str = 'lqr',
         'controller': {'use_sim_time': sim_time, 'sensing': sensing, 'strategy': strategy,
                        **(controller_params or {})},
     }
-    commands = {}
-    for name, (package, exe, params_file) in NODES.items():
-        if name == 'imu_filter' and sensing != 'imu':
-            continue
-        commands[name] = [str(executable(package, exe)),
-                          *ros_arguments(configs / params_file, overrides[name], namespace)]
-    return commands
+    return {spec.key: node_command(spec, params=overrides[spec.key], configs=configs,
+                                   namespace=namespace)
+            for spec in LOOP if spec.key != 'imu_filter' or sensing == 'imu'}
 
 
 def shell_commands(commands: Mapping[str, list[str]]) -> str:
     """The commands as shell lines, each started in the background (``&``)."""
-    return '\n'.join(shlex.join(argv) + ' &' for argv in commands.values())
+    return '\n'.join(shell_line(argv) + ' &' for argv in commands.values())
 
 
 class Loop:
@@ -172,19 +121,19 @@ class Loop:
 
     Attributes
     ----------
-    processes : dict
-        ``{node name: subprocess.Popen}`` of the started processes.
-    logs : dict
-        ``{node name: Path}`` of each started process's output (with a log directory).
+    group : rwbike_bringup.processes.ProcessGroup
+        The started processes (``group.processes``: ``{node name: subprocess.Popen}``).
     """
 
     def __init__(self, commands: Mapping[str, list[str]],
                  log_dir: str | os.PathLike | None = None, env: Mapping | None = None):
         self.commands = dict(commands)
-        self.log_dir = None if log_dir is None else Path(log_dir)
-        self.env = dict(os.environ, PYTHONUNBUFFERED='1', **(env or {}))
-        self.processes: dict[str, subprocess.Popen] = {}
-        self.logs: dict[str, Path] = {}
+        self.group = ProcessGroup(log_dir, env)
+
+    @property
+    def processes(self) -> dict[str, subprocess.Popen]:
+        """``{node name: subprocess.Popen}`` of the started processes."""
+        return self.group.processes
 
     def start(self, *names: str) -> Loop:
         """Start the named processes (default: every one not started yet, in order).
@@ -200,16 +149,8 @@ class Loop:
             if name not in self.commands:
                 raise ValueError(f'no process {name!r} in this loop; it has '
                                  f'{list(self.commands)}')
-            if name in self.processes:
-                continue
-            argv = self.commands[name]
-            if self.log_dir is not None:
-                self.logs[name] = self.log_dir / f'{name}.log'
-                with open(self.logs[name], 'wb') as out:
-                    self.processes[name] = subprocess.Popen(
-                        argv, stdout=out, stderr=subprocess.STDOUT, env=self.env)
-            else:
-                self.processes[name] = subprocess.Popen(argv, env=self.env)
+            if name not in self.processes:
+                self.group.start_command(name, self.commands[name])
         return self
 
     def pause(self, name: str) -> None:
@@ -218,11 +159,11 @@ class Loop:
         A test or a recorder holds the plant this way while it connects to the controller:
         a frozen plant cannot start the run.
         """
-        os.kill(self.processes[name].pid, signal.SIGSTOP)
+        self.group.pause(name)
 
     def resume(self, name: str) -> None:
         """Let a paused process go on (SIGCONT by pid)."""
-        os.kill(self.processes[name].pid, signal.SIGCONT)
+        self.group.resume(name)
 
     def wait_plant(self, timeout_s: float | None = None) -> int:
         """Wait for the plant to end (``duration_s`` reached); its exit status.
@@ -232,35 +173,23 @@ class Loop:
         subprocess.TimeoutExpired
             If it is still running after ``timeout_s``.
         """
-        return self.processes['plant'].wait(timeout=timeout_s)
+        return self.group.wait('plant', timeout_s)
 
     def running(self) -> dict[str, bool]:
         """Which started processes are still running."""
-        return {name: proc.poll() is None for name, proc in self.processes.items()}
+        return self.group.running()
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
         """Stop every process by pid (SIGINT, then SIGKILL after ``timeout_s``); exit codes."""
-        for proc in self.processes.values():
-            if proc.poll() is None:
-                try:
-                    os.kill(proc.pid, signal.SIGCONT)  # in case it was paused
-                    os.kill(proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        codes = {}
-        end = time.monotonic() + timeout_s
-        for name, proc in self.processes.items():
-            try:
-                codes[name] = proc.wait(timeout=max(0.1, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                codes[name] = proc.wait(timeout=5.0)
-        return codes
+        return self.group.stop_all(timeout_s=timeout_s)
 
     def log_text(self, name: str) -> str:
         """What process ``name`` printed so far ('' without a log directory)."""
-        path = self.logs.get(name)
-        return path.read_text(errors='replace') if path is not None and path.exists() else ''
+        return self.group.log_text(name) if name in self.processes else ''
+
+    def log_tails(self, chars: int = 1500) -> str:
+        """The end of every process's log, for error messages."""
+        return self.group.log_tails(chars)
 
     def __enter__(self) -> Loop:
         return self
@@ -328,9 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.print:
         print(shell_commands(commands))
         return 0
-    loop = start_loop(args.mode, args.sensing, args.strategy, args.initial_tilt_deg,
-                      args.duration_s, namespace=args.namespace)
+    loop = Loop(commands)
     try:
+        loop.start()
         return loop.wait_plant()
     except KeyboardInterrupt:
         return 0

@@ -1,11 +1,12 @@
 """How far the ROS loop recovers: lockstep runs of the real nodes, bisected on the tilt.
 
-:func:`lockstep_run` is the one place that starts the loop for this (today through
-:func:`rwbike_bringup.loop.prepare_loop`): the plant (``mode:=lockstep``), the controller
-and, for imu sensing, the filter, as installed executables. A probe node in this process
-listens to ``/diagnostics`` only, so it cannot stand in for the controller when the plant
-counts subscribers before it starts the run (``wait_for``). The plant reports its state
-every :data:`PLANT_DIAG_PERIOD_S` of wall time and at the end (``phase: finished``); the
+:func:`lockstep_run` starts the loop through :func:`rwbike_bringup.loop.prepare_loop`
+(:mod:`rwbike_bringup.processes`, the one process starter): the plant
+(``mode:=lockstep``), the controller and, for imu sensing, the filter, as installed
+executables. A probe node in this process (:class:`rwbike_bringup.probe.Probe`) listens to
+``/diagnostics`` only, so it cannot stand in for the controller when the plant counts
+subscribers before it starts the run (``wait_for``). The plant reports its state every
+:data:`PLANT_DIAG_PERIOD_S` of wall time and at the end (``phase: finished``); the
 controller its counters. A run is *recovered* when the plant's reported ``|tilt|`` stays
 within the offline criterion's band (0.25°) over the run's last second and at its end, and
 the controller counted no fall; a run is stopped as soon as a report shows the bike beyond
@@ -13,7 +14,8 @@ the fall limit (25°). A run in which the controller computed a tick without its
 samples (``stale_ticks``) is not a clean lockstep run and is run again.
 
 :func:`ros_limit` bisects :func:`lockstep_run` over a bracket (near the offline figure, so
-that few runs are needed: each takes several seconds of wall time).
+that few runs are needed: each takes several seconds of wall time); :func:`ros_section` is
+the ``ros_loop`` entry of ``rwbike recoverable --ros-loop`` (docs/recoverability.md).
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 
-from rwbike_bringup.bench_ros import Probe
 from rwbike_bringup.loop import prepare_loop
+from rwbike_bringup.probe import Probe, deep
 from rwbike_control.recovery.bisection import Bracket, bisect
 from rwbike_control.recovery.closed import RecoveryCriterion
 from rwbike_msgs_py import contract, convert
@@ -42,6 +44,11 @@ RUN_TIMEOUT_S = 180.0
 LAST_REPORT_WAIT_S = 5.0
 #: Attempts per tilt when a run is not clean.
 ATTEMPTS = 3
+#: The ROS loop's bisection: half-width of its bracket around the offline figure (°), its
+#: resolution (°), and the length of each run (s).
+ROS_BRACKET_DEG = 0.05
+ROS_RESOLUTION_DEG = 0.002
+ROS_DURATION_S = 6.0
 
 
 class RosLoopError(RuntimeError):
@@ -116,10 +123,8 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
             elif 'control loop' in status.name:
                 controller.update(values)
 
-    qos = contract.DIAGNOSTICS_QOS
-    deep = type(qos)(history=qos.history, depth=1000, reliability=qos.reliability,
-                     durability=qos.durability)
-    probe.subscribe(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag, deep)
+    probe.subscribe(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag,
+                    deep(contract.DIAGNOSTICS_QOS))
     log_dir.mkdir(parents=True, exist_ok=True)
     loop = prepare_loop('lockstep', sensing, strategy, float(tilt_deg), float(duration_s),
                         log_dir=log_dir,
@@ -137,12 +142,12 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
 
     try:
         loop.start()
-        ended = probe.spin_until(lambda: fallen() or any(p.poll() is not None
-                                                         for p in loop.processes.values()),
-                                 RUN_TIMEOUT_S)
+        ended = probe.wait(lambda: fallen() or any(p.poll() is not None
+                                                   for p in loop.processes.values()),
+                           RUN_TIMEOUT_S)
         if not fallen():
-            probe.spin_until(lambda: any(r.get('phase') == 'finished' for r in plant_reports)
-                             and _int(controller, 'ticks') >= periods, LAST_REPORT_WAIT_S)
+            probe.wait(lambda: any(r.get('phase') == 'finished' for r in plant_reports)
+                       and _int(controller, 'ticks') >= periods, LAST_REPORT_WAIT_S)
     finally:
         codes = loop.stop()
         probe.unsubscribe_all()
@@ -161,7 +166,7 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
         run.notes.append('stopped once the bike had fallen')
         return run
     if not ended or not finished:
-        tails = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-800:]}' for n in loop.processes)
+        tails = loop.log_tails(800)
         raise RosLoopError(f'lockstep {strategy}/{sensing} from {tilt_deg:g} deg: '
                            f'{"no final report of the plant" if ended else "did not end"} '
                            f'(exit codes {codes}); the last lines of each process:\n{tails}')
@@ -250,3 +255,46 @@ def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
     finally:
         probe.close()
     return RosLimit(strategy, sensing, bracket, runs, direction)
+
+
+def ros_section(report: dict, strategy: str, sensings, log_dir: Path,
+                progress=None) -> dict:
+    """Bisect the ROS loop around the offline figures; the ``ros_loop`` entry of the report.
+
+    Ideal sensing is bisected with the bike tilted one way (the model is odd), IMU sensing
+    both ways (the gyro's bias is not); the smaller is the figure.
+
+    Parameters
+    ----------
+    report : dict
+        :func:`rwbike_bringup.recoverability.report` (its offline figures centre the
+        brackets).
+    strategy : str
+    sensings : sequence of str
+    log_dir : Path
+        Where the runs' process logs go.
+    progress : callable, optional
+        ``progress(text)`` is told about each run.
+    """
+    entry = report['strategies'].get(strategy, {})
+    out = {'strategy': strategy, 'duration_s': ROS_DURATION_S}
+    limit = report.get('physical_limit_deg')
+    for sensing in sensings:
+        if sensing == 'ideal':
+            centres = {'positive': entry.get('recoverable_deg')}
+        else:
+            centres = dict(entry.get('imu_by_direction_deg', {}))
+        found = {}
+        for way, centre in centres.items():
+            centre = centre or limit or 3.0
+            found[way] = ros_limit(
+                strategy, sensing, centre - ROS_BRACKET_DEG, centre + ROS_BRACKET_DEG,
+                ROS_RESOLUTION_DEG, ROS_DURATION_S, log_dir, progress=progress,
+                direction=1 if way == 'positive' else -1).as_dict()
+        worst = min(found.values(), key=lambda d: d['recoverable_deg'])
+        data = {'recoverable_deg': worst['recoverable_deg'],
+                'bracket_deg': worst['bracket_deg'],
+                'fraction_of_limit': (worst['recoverable_deg'] / limit) if limit else None,
+                'by_direction': found}
+        out[sensing] = data
+    return out

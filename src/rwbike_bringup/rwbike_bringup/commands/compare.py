@@ -9,7 +9,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from rwbike_bringup.commands.analyze import add_analysis_options, analyze_bag
+from rwbike_bringup import plots
+from rwbike_bringup.analysis import analyze_bag
+from rwbike_bringup.commands.analyze import add_analysis_options
 from rwbike_bringup.output import format_table, print_json
 
 #: File name of the overlay figure inside ``--plot DIR``.
@@ -73,7 +75,6 @@ def run(args) -> int:
         series.append((label, s))
     result = {'runs': runs}
     if args.plot:
-        from rwbike_bringup import plots  # matplotlib only when asked for
         path = plots.plot_runs(series, Path(args.plot) / FIGURE_NAME, args.voltage_limit,
                                title=' vs '.join(labels))
         result['plots'] = [str(path)]

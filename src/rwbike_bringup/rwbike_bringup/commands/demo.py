@@ -4,7 +4,8 @@ Runs LQR, LMPC and NMPC from 1°, 2° and 3° with ideal sensing (the paper's as
 with IMU sensing (the robot's), each run as the real loop in lockstep with the recorder,
 one bag per run under ``<out>/<name>/``; then analyses the bags and writes
 ``report.md`` (the paper's Tables 2 and 3 beside this project's values, the runs, the
-figures, the environment) and ``results.json``. See :mod:`rwbike_bringup.study`.
+figures, the environment) and ``results.json``. The study is :mod:`rwbike_bringup.study`;
+this module parses the arguments and prints.
 
 Exit code 0 when every run gave a complete bag and every required entry with ideal sensing
 is within 10 % of the paper; 1 otherwise (the failed runs are reported with their logs).
@@ -18,8 +19,9 @@ import signal
 import sys
 from pathlib import Path
 
-from rwbike_bringup import study
+from rwbike_bringup import reproduction
 from rwbike_bringup.commands import _args
+from rwbike_bringup.study import results, runner, spec
 from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES
 
@@ -74,10 +76,10 @@ def _non_negative_int(text: str) -> int:
 
 def _domain_default() -> int:
     text = os.environ.get('ROS_DOMAIN_ID', '')
-    return int(text) if text.isdigit() else study.DEFAULT_DOMAIN_ID
+    return int(text) if text.isdigit() else spec.DEFAULT_DOMAIN_ID
 
 
-def settings_from(args) -> tuple[list[study.RunSpec], study.StudySettings]:
+def settings_from(args) -> tuple[list[spec.RunSpec], spec.StudySettings]:
     """The runs and settings the parsed arguments ask for (``--reference-bags`` applied)."""
     name, out, sensing = args.name, args.out, args.sensing
     topics, figures, keep_logs = args.topics, not args.no_figures, True
@@ -88,8 +90,8 @@ def settings_from(args) -> tuple[list[study.RunSpec], study.StudySettings]:
         topics = topics if args.topics_given else REFERENCE['topics']
         figures = figures and REFERENCE['figures']
         keep_logs = REFERENCE['keep_logs']
-    runs = study.study_runs(args.strategies, args.tilts, sensing, args.duration)
-    settings = study.StudySettings(
+    runs = spec.study_runs(args.strategies, args.tilts, sensing, args.duration)
+    settings = spec.StudySettings(
         name=name, out=Path(out), jobs=args.jobs, domain_id=args.domain_id, topics=topics,
         retries=args.retries, run_timeout_s=args.run_timeout, figures=figures,
         offline=not args.no_offline, keep_logs=keep_logs)
@@ -111,10 +113,10 @@ def run(args) -> int:
     # SIGTERM stops the study like Ctrl-C: every process of the runs is stopped by pid.
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = study.run_study(runs, settings, study.Progress(len(runs)))
+        result = runner.run_study(runs, settings, runner.Progress(len(runs)))
     finally:
         signal.signal(signal.SIGTERM, previous)
-    print(study.summary_text(result))
+    print(results.summary_text(result))
     print(f'report: {result.report_path}')
     print(f'results: {result.report_path.with_name("results.json")}')
     code = 0
@@ -126,7 +128,7 @@ def run(args) -> int:
         code = 1
     if not result.required_ok:
         print('rwbike demo: with ideal sensing some required entries are outside '
-              f'{study.reproduction.TOLERANCE_PCT:g} % of the paper (FAIL in the tables)',
+              f'{reproduction.TOLERANCE_PCT:g} % of the paper (FAIL in the tables)',
               file=sys.stderr)
         code = 1
     print(f'rwbike demo: {len(result.runs)} runs in {result.wall_s:.0f} s', file=sys.stderr)
@@ -159,14 +161,14 @@ def register(subparsers) -> None:
                         help='where the study folder goes (default: %(default)s)')
     parser.add_argument('--strategies', type=_choices(STRATEGIES), default=STRATEGIES,
                         metavar='S,...', help='strategies (default: lqr,lmpc,nmpc)')
-    parser.add_argument('--tilts', type=_tilts, default=study.PAPER_TILTS_DEG,
+    parser.add_argument('--tilts', type=_tilts, default=spec.PAPER_TILTS_DEG,
                         metavar='DEG,...', help='initial tilts in degrees (default: 1,2,3)')
     parser.add_argument('--sensing', action=_Given, type=_choices(SENSING_MODES),
-                        default=study.SENSINGS, metavar='S,...',
+                        default=spec.SENSINGS, metavar='S,...',
                         help='ideal (the true state, the paper\'s assumption) and/or imu '
                              '(IMU + filter + encoder) (default: ideal,imu)')
     parser.add_argument('--duration', type=_args.positive_float,
-                        default=study.DEFAULT_DURATION_S, metavar='S',
+                        default=spec.DEFAULT_DURATION_S, metavar='S',
                         help='simulated seconds per run (default: %(default)s)')
     parser.add_argument('--jobs', type=_jobs, default=2, metavar='N',
                         help='runs at a time, each in its own ROS domain (default: '
@@ -174,14 +176,14 @@ def register(subparsers) -> None:
     parser.add_argument('--domain-id', type=_non_negative_int, default=_domain_default(),
                         metavar='N', help='first ROS domain id; the runs use N..N+jobs-1 '
                                           '(default: $ROS_DOMAIN_ID, else 60)')
-    parser.add_argument('--topics', action=_Given, choices=sorted(study.TOPIC_SETS),
+    parser.add_argument('--topics', action=_Given, choices=sorted(spec.TOPIC_SETS),
                         default='full', help='what to record: every stream of the contract, '
                                              'or only what the analysis reads (default: '
                                              '%(default)s)')
     parser.add_argument('--retries', type=_non_negative_int, default=2, metavar='N',
                         help='run a failed run again up to N times (default: %(default)s)')
     parser.add_argument('--run-timeout', type=_args.positive_float,
-                        default=study.DEFAULT_RUN_TIMEOUT_S, metavar='S',
+                        default=spec.DEFAULT_RUN_TIMEOUT_S, metavar='S',
                         help='wall-clock limit of one run, s (default: %(default)s)')
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
     parser.add_argument('--no-offline', action='store_true',

@@ -29,12 +29,6 @@ from rwbike_control.recovery.tasks import ModelSpec
 from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES
 
-#: The ROS loop's bisection: half-width of its bracket around the offline figure (°), its
-#: resolution (°), and the length of each run (s).
-ROS_BRACKET_DEG = 0.05
-ROS_RESOLUTION_DEG = 0.002
-ROS_DURATION_S = 6.0
-
 
 def _override(text: str) -> tuple[str, float]:
     name, sep, value = text.partition('=')
@@ -65,37 +59,6 @@ def _fmt(value, digits: int = 4) -> str:
 
 def _pct(value) -> str:
     return '-' if value is None else f'{100.0 * value:.2f} %'
-
-
-def ros_section(report: dict, strategy: str, sensings, log_dir: Path) -> dict:
-    """Bisect the ROS loop around the offline figures; the ``ros_loop`` entry.
-
-    Ideal sensing is bisected with the bike tilted one way (the model is odd), IMU sensing
-    both ways (the gyro's bias is not); the smaller is the figure.
-    """
-    entry = report['strategies'].get(strategy, {})
-    out = {'strategy': strategy, 'duration_s': ROS_DURATION_S}
-    limit = report.get('physical_limit_deg')
-    for sensing in sensings:
-        if sensing == 'ideal':
-            centres = {'positive': entry.get('recoverable_deg')}
-        else:
-            centres = dict(entry.get('imu_by_direction_deg', {}))
-        found = {}
-        for way, centre in centres.items():
-            centre = centre or limit or 3.0
-            found[way] = recover_ros.ros_limit(
-                strategy, sensing, centre - ROS_BRACKET_DEG, centre + ROS_BRACKET_DEG,
-                ROS_RESOLUTION_DEG, ROS_DURATION_S, log_dir,
-                progress=lambda text: print(text, file=sys.stderr),
-                direction=1 if way == 'positive' else -1).as_dict()
-        worst = min(found.values(), key=lambda d: d['recoverable_deg'])
-        data = {'recoverable_deg': worst['recoverable_deg'],
-                'bracket_deg': worst['bracket_deg'],
-                'fraction_of_limit': (worst['recoverable_deg'] / limit) if limit else None,
-                'by_direction': found}
-        out[sensing] = data
-    return out
 
 
 @contextmanager
@@ -174,8 +137,9 @@ def run(args) -> int:
             raise ValueError(f'--ros-strategy {args.ros_strategy} is not among --strategies')
         log_dir = Path(args.ros_logs or tempfile.mkdtemp(prefix='rwbike-recoverable-'))
         with _stdout_to_stderr():
-            report['ros_loop'] = ros_section(report, args.ros_strategy, SENSING_MODES,
-                                             log_dir)
+            report['ros_loop'] = recover_ros.ros_section(
+                report, args.ros_strategy, SENSING_MODES, log_dir,
+                progress=lambda text: print(text, file=sys.stderr))
         report['ros_loop']['logs'] = str(log_dir)
     if args.plot is not None:
         report['figures'] = [str(p) for p in recoverability_plots.draw(report, args.plot)]
