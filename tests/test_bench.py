@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rwbike_bringup import bench_ros
+from rwbike_bringup.bench.stats import interval_stats, match_commands
 
 MS = 1_000_000  # ns
 
@@ -95,7 +95,7 @@ def test_bad_options_are_refused_with_a_reason(args, match):
 
 def test_interval_stats_counts_missed_periods_and_deviations():
     stamps = [0, 10 * MS, 20 * MS, 40 * MS, 50 * MS + 300_000]  # one slot missed, one late
-    stats = bench_ros.interval_stats(stamps, 0.01)
+    stats = interval_stats(stamps, 0.01)
     assert stats['intervals'] == 4 and stats['missed'] == 1
     assert stats['median_ms'] == pytest.approx(10.15)
     assert stats['max_ms'] == pytest.approx(20.0)
@@ -106,14 +106,14 @@ def test_interval_stats_counts_missed_periods_and_deviations():
 @given(st.lists(st.integers(-2 * MS, 2 * MS), min_size=2, max_size=200))
 def test_interval_stats_on_a_jittered_grid_misses_nothing(jitter_ns):
     stamps = [k * 10 * MS + j for k, j in enumerate(jitter_ns)]
-    stats = bench_ros.interval_stats(stamps, 0.01)
+    stats = interval_stats(stamps, 0.01)
     assert stats['intervals'] == len(stamps) - 1 and stats['missed'] == 0
     assert stats['dev_max_us'] <= 4_000.0 + 1e-6
     assert stats['dev_median_us'] <= stats['dev_p99_us'] <= stats['dev_max_us'] + 1e-9
 
 
 def test_interval_stats_of_one_stamp_is_not_a_number():
-    stats = bench_ros.interval_stats([5], 0.01)
+    stats = interval_stats([5], 0.01)
     assert stats['intervals'] == 0 and math.isnan(stats['median_ms'])
 
 
@@ -124,7 +124,7 @@ def test_interval_stats_of_one_stamp_is_not_a_number():
 ])
 def test_interval_stats_refuses_bad_input(stamps, period, match):
     with pytest.raises(ValueError, match=match):
-        bench_ros.interval_stats(stamps, period)
+        interval_stats(stamps, period)
 
 
 def _tick_chain(offset_ns: int):
@@ -143,7 +143,7 @@ def _tick_chain(offset_ns: int):
 
 @pytest.mark.parametrize('offset_ns', [0, 3 * MS, 9 * MS])
 def test_match_commands_splits_each_latency_into_its_stages(offset_ns):
-    chain = bench_ros.match_commands(*_tick_chain(offset_ns))
+    chain = match_commands(*_tick_chain(offset_ns))
     assert chain.unmatched == 0
     assert chain.total == [offset_ns + 300_000] * 5
     assert chain.tick_wait == [offset_ns] * 5
@@ -159,7 +159,7 @@ def test_match_commands_takes_the_newest_sample_with_those_values_before_the_tic
     samples[values].append(35 * MS)
     estimates.append((45 * MS + 250_000, 45 * MS, values))
     commands.append((45 * MS + 200_000, 45 * MS + 300_000))
-    chain = bench_ros.match_commands(samples, estimates, commands)
+    chain = match_commands(samples, estimates, commands)
     assert chain.unmatched == 0
     assert chain.tick_wait[1] == 3 * MS and chain.tick_wait[-1] == 10 * MS
 
@@ -168,5 +168,5 @@ def test_match_commands_counts_what_it_cannot_pair():
     samples, estimates, commands = _tick_chain(3 * MS)
     estimates.append((60 * MS, 59 * MS, (9.0, 9.0, 9.0, 9.0)))   # no such sample
     del commands[2]                                             # tick 2's command lost
-    chain = bench_ros.match_commands(samples, estimates, commands)
+    chain = match_commands(samples, estimates, commands)
     assert chain.unmatched == 2 and len(chain.total) == 4

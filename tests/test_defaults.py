@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from rwbike_bringup.analysis import analyze_bag
+from rwbike_bringup.recorder import record_command
 from rwbike_msgs_py import bag, contract, convert
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
@@ -176,8 +177,8 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
 def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, ros_node,
                                                                      tmp_path):
     out = tmp_path / 'run'
-    recorder = processes.start('rwbike_msgs_py', 'record', '-o', str(out), '--all',
-                               '--discovery-interval', '0.2')
+    recorder = processes.start_command('recorder', record_command(out, [], '--all',
+                                                                  discovery_interval_s=0.2))
     watch = Watch(ros_node)
     controller = start(processes, 'controller', 'ideal')
     ros_node.spin_for(GAP_S)

@@ -37,6 +37,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from rwbike_bringup.loop import prepare_loop
+from rwbike_bringup.recorder import RecorderWatch, record_command
 from rwbike_control.strategies import StrategyConfig, make_strategy
 from rwbike_control.strategies.lqr import LqrStrategy
 from rwbike_msgs_py import bag, contract, convert
@@ -206,13 +207,12 @@ def publish_push(probe, obs, pub, msg, count: int) -> None:
     raise AssertionError(f'the plant did not count push {count} in /diagnostics')
 
 
-def wait_recorder(processes, recorder, topics, what: str) -> None:
-    """Until the recorder's log says it subscribed to every topic in ``topics``."""
-    end = time.monotonic() + WAIT_S
-    while not all(f'subscribed to {_abs(t)} (' in processes.log_text(recorder) for t in topics):
+def wait_recorder(watch: RecorderWatch, processes, recorder, topics, what: str) -> None:
+    """Until the recorder has subscribed to every topic in ``topics`` (the ROS graph says)."""
+    def alive():
         assert recorder.poll() is None, processes.log_tails()
-        assert time.monotonic() < end, f'recorder after {what}\n{processes.log_tails()}'
-        time.sleep(0.05)
+    missing = watch.wait(topics, WAIT_S, check=alive)
+    assert not missing, f'recorder after {what}: no {sorted(missing)}\n{processes.log_tails()}'
 
 
 class LockstepRun:
@@ -233,15 +233,15 @@ class LockstepRun:
 
     def start(self):
         first = [n for n in self.loop.commands if n != 'controller']
+        watch = RecorderWatch(self.probe)
         if self.record:
-            self.recorder = self.processes.start(
-                'rwbike_msgs_py', 'record', '-o', str(self.bag_dir), '--discovery-interval',
-                '0.05', *self.record_options, *self.record)
+            self.recorder = self.processes.start_command('recorder', record_command(
+                self.bag_dir, self.record, *self.record_options, discovery_interval_s=0.05))
         self.loop.start(*first)
         self.probe.spin_until(lambda: self.obs.matched[contract.TRUE_STATE_TOPIC] >= 1,
                               timeout=WAIT_S, what='the test connected to the plant')
         if self.recorder is not None:
-            wait_recorder(self.processes, self.recorder,
+            wait_recorder(watch, self.processes, self.recorder,
                           [t for t in self.record if t not in (contract.VOLTAGE_TOPIC,
                                                                contract.ESTIMATE_TOPIC)],
                           'plant and filter')
@@ -251,10 +251,11 @@ class LockstepRun:
                               and self.obs.matched[contract.VOLTAGE_TOPIC] >= 1,
                               timeout=WAIT_S, what='the test connected to the controller')
         if self.recorder is not None:
-            wait_recorder(self.processes, self.recorder,
+            wait_recorder(watch, self.processes, self.recorder,
                           [t for t in self.record if t in (contract.VOLTAGE_TOPIC,
                                                            contract.ESTIMATE_TOPIC)],
                           'controller')
+        watch.close()
         self.loop.resume('plant')
         return self
 
@@ -273,7 +274,7 @@ class LockstepRun:
         # the plant's final report, a command for every period it counted, and a periodic
         # report (wall clock) of the controller and of a running filter sent after the
         # end, whose counters therefore cover the whole run.
-        obs, filt = self.obs, self.loop.processes.get('filter')
+        obs, filt = self.obs, self.loop.processes.get('imu_filter')
         ended_ns = time.time_ns()
 
         def missing():

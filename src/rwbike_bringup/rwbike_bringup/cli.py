@@ -3,37 +3,45 @@ layout, recoverable, sweep.
 
 Each subcommand lives in its own module of :mod:`rwbike_bringup.commands` with a
 ``register(subparsers)`` function that adds its parser and sets ``func``; ``func(args)``
-returns the exit code. A ``ValueError`` (bad input) becomes a one-line message and exit 2.
+returns the exit code. A command module parses its arguments, calls the library
+(``rwbike_bringup`` and the other packages) and prints; it holds no computation of its
+own. A ``ValueError`` (bad input) becomes a one-line message and exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
+from rwbike_bringup.commands import (
+    analyze,
+    bag,
+    compare,
+    demo,
+    design,
+    layout,
+    model,
+    paper,
+    recoverable,
+    simulate,
+    sweep,
+)
 from rwbike_bringup.errors import CommandError
 
 #: Subcommand modules, in the order ``rwbike --help`` lists them.
-SUBCOMMANDS = ('model', 'design', 'simulate', 'paper', 'demo', 'analyze', 'compare', 'bag',
-               'layout', 'recoverable', 'sweep')
+SUBCOMMANDS = (model, design, simulate, paper, demo, analyze, compare, bag, layout,
+               recoverable, sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand that can be imported."""
+    """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
         prog='rwbike',
         description='Reaction-wheel bicycle robot: model, controller design, simulation, '
                     'the paper\'s reproduction, and analysis of recorded bags.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
-    for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f'rwbike_bringup.commands.{name}')
-        except ModuleNotFoundError as exc:
-            if exc.name != f'rwbike_bringup.commands.{name}':
-                raise
-            continue  # not built yet
+    for module in SUBCOMMANDS:
         module.register(sub)
     return parser
 

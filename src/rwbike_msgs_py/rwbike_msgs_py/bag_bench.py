@@ -1,134 +1,25 @@
 """Benchmarks of the bag tools; each function returns numbers, none asserts anything.
 
-- :func:`recorder_sustained_rate`: the real recorder process records IMU messages that a
-  publisher in this process sends at increasing rates; the highest rate with no message
-  lost is the sustained rate (msgs/s).
 - :func:`analysis_time_per_minute`: reading one recorded minute of a run at the contract's
   rates and turning it into series (plus an optional analysis step), seconds per minute.
 - :func:`writer_throughput`: the streaming MCAP writer alone (no ROS), msgs/s.
 
-``make bench`` (``rwbike_bringup/bench.py``) prints them. The machine is noisy: compare
-numbers from one run side by side.
+``make bench`` prints them, beside the recorder's sustained rate (the recorder process and
+a publisher: ``rwbike_bringup/bench/bags.py``). The machine is noisy: compare numbers from
+one run side by side.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
 from rwbike_msgs_py import bag, contract
 
+#: The topic of the benchmarks' messages.
 BENCH_TOPIC = '/bench/imu'
-#: Rates tried by default (msgs/s).
-DEFAULT_RATES_HZ = (500.0, 1000.0, 2000.0, 4000.0, 8000.0)
-
-
-def _recorder_cmd(out: Path, *args: str) -> list[str]:
-    from ament_index_python.packages import get_package_prefix
-    exe = Path(get_package_prefix('rwbike_msgs_py')) / 'lib' / 'rwbike_msgs_py' / 'record'
-    return [str(exe), '-o', str(out), '--discovery-interval', '0.2', *args]
-
-
-def _publish_at(node, pub, msg, rate_hz: float, duration_s: float) -> tuple[int, float]:
-    """Publish ``msg`` at ``rate_hz`` for ``duration_s`` (paced by the clock, in bursts of
-    what is due); returns (messages sent, seconds taken)."""
-    count = int(rate_hz * duration_s)
-    start = time.perf_counter()
-    for i in range(count):
-        due = start + i / rate_hz
-        delay = due - time.perf_counter()
-        if delay > 0.0005:
-            time.sleep(delay)
-        msg.header.stamp.nanosec = i % 1_000_000_000
-        pub.publish(msg)
-    return count, time.perf_counter() - start
-
-
-def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
-                            duration_s: float = 2.0, drain_timeout_s: float = 10.0,
-                            workdir: str | os.PathLike | None = None) -> dict:
-    """Record ``sensor_msgs/Imu`` at each rate with the real recorder; count what arrives.
-
-    Parameters
-    ----------
-    rates_hz : sequence of float
-        Publishing rates to try, increasing (msgs/s).
-    duration_s : float
-        How long each rate is held (s).
-    drain_timeout_s : float
-        How long the recorder may take to write everything after publishing stopped (s).
-    workdir : path-like, optional
-        Where the bags go (a temporary folder by default).
-
-    Returns
-    -------
-    dict
-        ``runs``: per rate ``{rate_hz, published, recorded, dropped, publish_rate_hz}``;
-        ``sustained_rate_hz``: the highest rate with nothing dropped and the publisher
-        keeping up (≥ 95 % of the rate), 0 if none; ``message_bytes``.
-    """
-    import rclpy
-    from rclpy.node import Node
-
-    from rwbike_msgs_py import convert
-
-    tmp = tempfile.TemporaryDirectory() if workdir is None else None
-    base = Path(tmp.name if tmp else workdir)
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    node = Node('bag_bench_publisher', context=context)
-    spinner = rclpy.executors.SingleThreadedExecutor(context=context)
-    spinner.add_node(node)
-    pub = node.create_publisher(type(convert.raw_imu([0, 0, 9.81], [0, 0, 0], 0)),
-                                BENCH_TOPIC, contract.STREAM_QOS)
-    msg = convert.raw_imu([0.1, 0.2, 9.81], [0.01, 0.02, 0.03], 1, accel_variance=1e-3,
-                          gyro_variance=1e-4)
-    runs = []
-    try:
-        for k, rate in enumerate(rates_hz):
-            out = base / f'rate_{k}'
-            proc = subprocess.Popen(_recorder_cmd(out, BENCH_TOPIC), stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.DEVNULL, start_new_session=True)
-            try:
-                end = time.monotonic() + 30.0
-                while pub.get_subscription_count() == 0 and time.monotonic() < end:
-                    spinner.spin_once(timeout_sec=0.05)
-                published, took = _publish_at(node, pub, msg, rate, duration_s)
-                mcap = out / f'{out.name}_0.mcap'
-                end = time.monotonic() + drain_timeout_s
-                while time.monotonic() < end:
-                    if bag.readable_messages(mcap).get(BENCH_TOPIC, 0) >= published:
-                        break
-                    spinner.spin_once(timeout_sec=0.1)
-            finally:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
-            try:
-                recorded = bag.bag_info(out).topics[BENCH_TOPIC].message_count
-            except (bag.BagError, KeyError):
-                recorded = 0
-            runs.append({'rate_hz': float(rate), 'published': published, 'recorded': recorded,
-                         'dropped': published - recorded,
-                         'publish_rate_hz': published / took if took > 0 else 0.0})
-    finally:
-        spinner.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        if tmp is not None:
-            tmp.cleanup()
-    ok = [r['rate_hz'] for r in runs
-          if r['dropped'] == 0 and r['publish_rate_hz'] >= 0.95 * r['rate_hz']]
-    return {'runs': runs, 'sustained_rate_hz': max(ok) if ok else 0.0,
-            'message_bytes': len(bag.imu_cdr(1))}
 
 
 def _contract_topics() -> bag.RunTopics:
@@ -234,4 +125,3 @@ def writer_throughput(messages: int = 50_000) -> dict:
 if __name__ == '__main__':
     print('writer:', writer_throughput())
     print('analysis:', analysis_time_per_minute())
-    print('recorder:', recorder_sustained_rate())

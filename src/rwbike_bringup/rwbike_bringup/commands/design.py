@@ -3,86 +3,17 @@
 By default this is the paper's discrete design (DARE on the Euler-discretised eq. (12),
 δ = 0.01 s, Q = diag(1000, 0, 0.001, 0), R = 10), whose gain is the printed
 K = [-435.5414, -92.4958, -0.0095, -1.1245]. ``--continuous`` gives the CARE design of
-eqs. (14)–(16) instead.
+eqs. (14)–(16) instead. The design is :func:`rwbike_bringup.design.lqr_design`; this module
+parses the arguments and prints.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from rwbike_bringup import reproduction
+from rwbike_bringup import design
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_matrix, format_table, print_json
 from rwbike_control.strategies.base import PAPER_DT_S, PAPER_Q_DIAG, PAPER_R
-from rwbike_control.strategies.lqr import design_lqr
 from rwbike_plant import model
-
-
-def lqr_design(preset_name: str = 'paper', q_diag=PAPER_Q_DIAG, r: float = PAPER_R,
-               continuous: bool = False, dt_s: float = PAPER_DT_S,
-               discretisation: str = 'euler') -> dict:
-    """Design the LQR and describe it as plain numbers.
-
-    Parameters
-    ----------
-    preset_name : str
-        Model preset.
-    q_diag : sequence of 4 floats
-        Diagonal of Q.
-    r : float
-        Input weight R (> 0).
-    continuous : bool
-        ``True``: CARE design; ``False``: DARE design at ``dt_s`` with ``discretisation``.
-    dt_s : float
-        Sampling time δ of the discrete design (s).
-    discretisation : {'euler', 'zoh'}
-        Discretisation of the discrete design.
-
-    Returns
-    -------
-    dict
-        The settings, ``K`` (4 entries), ``closed_loop_eigenvalues`` (``{'real', 'imag'}``
-        each; of ``A - B K`` for the continuous design, of ``Ad - Bd K`` for the discrete
-        one: ``eigenvalue_domain`` says which, ``'s'`` or ``'z'``), ``closed_loop_stable``,
-        and ``K`` beside the paper's with the difference in %.
-    """
-    A, B = model.linear_model(model.preset(preset_name))
-    Q = np.diag(np.asarray(q_diag, dtype=float))
-    R = np.array([[float(r)]])
-    if continuous:
-        K = design_lqr(A, B, Q, R, dt=None)
-        closed = np.linalg.eigvals(A - B @ K)
-        domain = 's'
-        # A tolerance, so that a marginal mode (e.g. the wheel angle with q3 = 0) is not
-        # called stable because of rounding.
-        stable = bool(np.all(closed.real < -1e-9))
-    else:
-        K = design_lqr(A, B, Q, R, dt=dt_s, method=discretisation)
-        Ad, Bd = model.discretise(A, B, dt_s, discretisation)
-        closed = np.linalg.eigvals(Ad - Bd @ K)
-        domain = 'z'
-        stable = bool(np.all(np.abs(closed) < 1 - 1e-12))
-    closed = closed[np.argsort(-np.abs(closed) if domain == 'z' else -closed.real)]
-    gain = K[0]
-    comparison = [
-        {'state': name, 'value': float(k), 'paper_value': p,
-         'difference_pct': reproduction.difference_pct(float(k), p)}
-        for name, k, p in zip(model.STATE_NAMES, gain, reproduction.PAPER_LQR_GAIN)
-    ]
-    return {
-        'preset': preset_name,
-        'q_diag': [float(v) for v in q_diag],
-        'r': float(r),
-        'design': 'continuous' if continuous else 'discrete',
-        'dt_s': None if continuous else float(dt_s),
-        'discretisation': None if continuous else discretisation,
-        'K': gain,
-        'eigenvalue_domain': domain,
-        'closed_loop_eigenvalues': [{'real': float(v.real), 'imag': float(v.imag)}
-                                    for v in closed],
-        'closed_loop_stable': stable,
-        'paper_comparison': comparison,
-    }
 
 
 def _eig_text(values) -> str:
@@ -95,7 +26,8 @@ def _eig_text(values) -> str:
 
 def run(args) -> int:
     """Print the LQR design for the parsed arguments."""
-    info = lqr_design(args.preset, args.q, args.r, args.continuous, args.dt, args.discretisation)
+    info = design.lqr_design(args.preset, args.q, args.r, args.continuous, args.dt,
+                             args.discretisation)
     if args.json:
         print_json(info)
         return 0

@@ -1,54 +1,20 @@
 """``rwbike model``: the linear model of eq. (11)/(12) for a preset.
 
 Prints A and B, the open-loop eigenvalues, the rank of the controllability matrix and the
-lumped constants ``a`` and ``b`` of eq. (8).
+lumped constants ``a`` and ``b`` of eq. (8): :func:`rwbike_bringup.design.describe_model`;
+this module parses the arguments and prints.
 """
 
 from __future__ import annotations
 
+from rwbike_bringup import design
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_matrix, print_json
-from rwbike_plant import model
-
-
-def describe(preset_name: str) -> dict:
-    """The linear model of a preset as a dictionary of plain numbers.
-
-    Parameters
-    ----------
-    preset_name : str
-        A preset of :data:`rwbike_plant.model.PRESETS`.
-
-    Returns
-    -------
-    dict
-        ``preset``, ``a_kgm2``, ``a_set_by_preset`` (``a`` is the preset's
-        ``pivot_inertia_kgm2``, not computed from the masses), ``b_nm``,
-        ``torque_per_volt_nm_per_v``, ``damping_nm_s``,
-        ``A`` (4×4), ``B`` (4 entries, the single input column), ``eigenvalues``,
-        ``controllability_rank`` and ``controllable``.
-    """
-    params = model.preset(preset_name)
-    A, B = model.linear_model(params)
-    rank = model.controllability_rank(A, B)
-    return {
-        'preset': preset_name,
-        'a_kgm2': params.a,
-        'a_set_by_preset': params.pivot_inertia_kgm2 is not None,
-        'b_nm': params.b,
-        'torque_per_volt_nm_per_v': params.torque_per_volt,
-        'damping_nm_s': params.damping_nm_s,
-        'A': A,
-        'B': B[:, 0],
-        'eigenvalues': model.eigenvalues(A),
-        'controllability_rank': rank,
-        'controllable': rank == model.N_STATES,
-    }
 
 
 def run(args) -> int:
     """Print the model of ``args.preset``."""
-    info = describe(args.preset)
+    info = design.describe_model(args.preset)
     if args.json:
         print_json(info)
         return 0

@@ -1,43 +1,32 @@
 """``rwbike simulate``: one offline closed-loop run, with the paper's criteria.
 
-The run is :func:`rwbike_control.closed_loop.simulate`: nonlinear plant (RK4, 1 ms), the
-strategy at 100 Hz with its command held (zero-order hold) and saturated to ±12 V, from
-``[tilt, 0, 0, 0]``. With ``--sensing imu`` it is
-:func:`rwbike_control.sensed_loop.simulate_sensed` instead: the strategy sees a tilt
-estimator's output (``--estimator``) fed by the simulated IMU (the plant node's noise, bias
-and mount height; ``--seed``) and the encoder, after the bike was held still for ``--hold``
-seconds; the criteria are those of the true tilt, and the estimator's error is reported.
+The run and its summary are :mod:`rwbike_bringup.simulation` (what is simulated is said
+there); this module parses the arguments, writes ``--csv`` and prints.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 
-import numpy as np
-
+from rwbike_bringup import simulation
 from rwbike_bringup.commands import _args
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control import closed_loop, sensed_loop
+from rwbike_control import sensed_loop
 from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import (
     LMPC_SOLVERS,
     NMPC_SOLVERS,
     SOLVERS,
     STRATEGIES,
-    StrategyConfig,
     check_solver,
-    make_strategy,
 )
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_control.strategies.base import PAPER_HORIZON
 from rwbike_imu.estimators import ESTIMATORS
 
 #: Longest run the command accepts (s): a guard against typing 3000 for 3.
 MAX_DURATION_S = 600.0
-#: RK4 step of the plant (s).
-PHYSICS_STEP_S = 0.001
 
 
 def _duration(text: str) -> float:
@@ -46,98 +35,6 @@ def _duration(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f'must be at most {MAX_DURATION_S:g} s, got {text!r}')
     return value
-
-
-def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: str = 'paper',
-                   horizon: int = PAPER_HORIZON, solver: str | None = None,
-                   sensing: str = 'ideal', estimator: str = 'kalman', seed: int = 0,
-                   hold_s: float = sensed_loop.DEFAULT_HOLD_S):
-    """Build the strategy and run the closed loop.
-
-    Parameters
-    ----------
-    strategy : {'lqr', 'lmpc', 'nmpc'}
-    tilt_deg : float
-        Initial tilt (deg).
-    duration_s : float
-        Length of the run (s).
-    preset : str
-        Model preset, for the design and the plant.
-    horizon : int
-        MPC horizon N (ignored by LQR).
-    solver : str or None
-        The MPC's solver (:data:`rwbike_control.strategies.SOLVERS`); ``None`` is the
-        strategy's default.
-    sensing : {'ideal', 'imu'}
-        The true state, or the estimator's with the simulated sensors.
-    estimator : str
-        Tilt estimator for imu sensing (:data:`rwbike_imu.estimators.ESTIMATORS`).
-    seed : int
-        Seed of the sensor noise (imu sensing).
-    hold_s : float
-        How long the bike is held before release (imu sensing, s).
-
-    Returns
-    -------
-    rwbike_control.closed_loop.Trajectory or rwbike_control.sensed_loop.SensedRun
-        The trajectory (ideal sensing) or the sensed run, whose ``trajectory`` is the true
-        one (imu sensing).
-    """
-    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=PAPER_DT_S,
-                            voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
-    options = {} if solver is None else {'solver': solver}
-    controller = make_strategy(strategy, config, **options)
-    x0 = closed_loop.initial_state(tilt_deg)
-    timing = dict(duration_s=duration_s, params=config.params, control_period_s=PAPER_DT_S,
-                  physics_step_s=PHYSICS_STEP_S, voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
-    if sensing == 'ideal':
-        return closed_loop.simulate(controller, x0, **timing)
-    return sensed_loop.simulate_sensed(
-        controller, x0, sensing=sensing, estimator=estimator,
-        sensor_setup=sensed_loop.SensorSetup(noise_seed=seed), hold_s=hold_s, **timing)
-
-
-def estimate_summary(run) -> dict:
-    """The estimator's error over a sensed run (rad), for the report."""
-    error = run.tilt_error_rad[run.t_estimate_s >= 0]
-    end = run.t_estimate_s[-1]
-    return {
-        'estimator': run.estimator,
-        'hold_s': run.hold_s,
-        'mean_error_0_0.5s_rad': run.mean_tilt_error_rad(0.0, min(0.5, end)),
-        'mean_error_1_3s_rad': (run.mean_tilt_error_rad(1.0, 3.0) if end >= 1.0 else None),
-        'mean_abs_error_rad': float(np.mean(np.abs(error))),
-        'max_abs_error_rad': float(np.max(np.abs(error))),
-        'gyro_bias_estimate_at_release_rad_s': float(
-            run.gyro_bias_estimate_rad_s[np.flatnonzero(run.t_estimate_s >= 0)[0]]),
-        'gyro_bias_estimate_at_end_rad_s': float(run.gyro_bias_estimate_rad_s[-1]),
-        'rejected_samples': run.rejected_samples,
-    }
-
-
-def summary(trajectory, args, sensed=None) -> dict:
-    """What ``rwbike simulate`` reports about a run (plain numbers)."""
-    failures = int((~trajectory.success).sum())
-    return {
-        'strategy': args.strategy,
-        'sensing': args.sensing,
-        'estimate': None if sensed is None else estimate_summary(sensed),
-        'preset': args.preset,
-        'tilt_deg': args.tilt_deg,
-        'duration_s': float(trajectory.t[-1]),
-        'horizon': args.horizon if args.strategy != 'lqr' else None,
-        'solver': args.solver,
-        'criteria': trajectory.criteria().as_dict(),
-        'max_abs_voltage_v': trajectory.max_abs_voltage(),
-        'max_abs_tilt_rad': float(np.max(np.abs(trajectory.tilt))),
-        'fell': bool(np.max(np.abs(trajectory.tilt)) >= math.pi / 2),
-        'voltage_limit_v': PAPER_VOLTAGE_LIMIT_V,
-        'control_ticks': int(trajectory.t_control.size),
-        'solver_failures': failures,
-        'median_solve_time_s': trajectory.median_solve_time_s(),
-        'final_state': trajectory.x[-1],
-        'csv': args.csv,
-    }
 
 
 def _check_csv_target(path: str, force: bool) -> None:
@@ -162,10 +59,11 @@ def run(args) -> int:
                          f'{"ies" if len(args.imu_options) == 1 else "y"} to --sensing imu only')
     if args.csv is not None:
         _check_csv_target(args.csv, args.force)
-    result = run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
-                            args.horizon, args.solver, args.sensing, args.estimator or 'kalman',
-                            args.seed or 0, sensed_loop.DEFAULT_HOLD_S if args.hold is None
-                            else args.hold)
+    result = simulation.run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
+                                       args.horizon, args.solver, args.sensing,
+                                       args.estimator or 'kalman', args.seed or 0,
+                                       sensed_loop.DEFAULT_HOLD_S if args.hold is None
+                                       else args.hold)
     sensed = None if args.sensing == 'ideal' else result
     trajectory = result if sensed is None else sensed.trajectory
     if args.csv is not None:
@@ -173,7 +71,9 @@ def run(args) -> int:
             trajectory.to_csv(args.csv)
         except OSError as exc:
             raise CommandError(f'cannot write --csv {args.csv!r}: {exc.strerror}') from None
-    info = summary(trajectory, args, sensed)
+    info = simulation.summary(trajectory, args.strategy, args.sensing, args.preset,
+                              args.tilt_deg, args.horizon, args.solver, sensed)
+    info['csv'] = args.csv
     if args.json:
         print_json(info)
         return 0

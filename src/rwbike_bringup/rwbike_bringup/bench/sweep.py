@@ -1,4 +1,4 @@
-"""The sweep in ``make bench`` (section ``sweep``): 1 vs 2 local workers, and Dask.
+"""The bench's ``sweep`` section: the robustness sweep on 1 vs 2 local workers, and Dask.
 
 The bundled ``robustness`` sweep (:mod:`rwbike_bringup.sweep`) runs three times into
 fresh folders: on 1 local worker process, on 2, and on a ``distributed.LocalCluster`` of
@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rwbike_bringup.bench import Section
+from rwbike_bringup.bench.framework import Section
 from rwbike_bringup.sweep.config import case_count, load
 from rwbike_bringup.sweep.executor import DaskExecutor, LocalExecutor
 from rwbike_bringup.sweep.runner import run_sweep
@@ -39,9 +39,9 @@ def _run(config, folder: Path, make) -> dict:
 def sweep_section(options) -> list:
     """Run the robustness sweep on 1 and 2 local workers and a 2-worker Dask cluster.
 
-    Returns a list with one :class:`rwbike_bringup.bench.Section` (a list, because under
-    ``python -m rwbike_bringup.bench`` that module's own ``Section`` is another class).
+    ``options.quick`` draws fewer Monte-Carlo samples.
     """
+    # distributed takes a second to import: only when this section runs.
     from distributed import LocalCluster
 
     config = load('robustness')

@@ -1,8 +1,10 @@
-"""The ROS 2 loop in ``make bench`` (section ``ros``): printed figures, never asserted.
+"""The bench's ``ros`` section: the ROS 2 loop's figures, printed, never asserted.
 
 Every figure comes from the installed executables in their own processes
-(:mod:`rwbike_bringup.loop`) and from real messages that a probe node in the bench process
-receives. Start-up and DDS discovery are left out of every figure.
+(:mod:`rwbike_bringup.loop`, on the one process starter) and from real messages that a
+probe node in the bench process (:class:`rwbike_bringup.probe.Probe`) receives; the
+statistics are :mod:`rwbike_bringup.bench.stats`. Start-up and DDS discovery are left out
+of every figure.
 
 **Lockstep real-time factor** (:func:`lockstep_run`): the plant (``mode:=lockstep``), the
 controller and, for imu sensing, the filter run ``duration_s`` simulated seconds. The run
@@ -31,10 +33,10 @@ when the sample arrived). Both are the system clock of this one machine.
 - *Period jitter*: the intervals between the controller's commands (their source stamps)
   and between its ticks (the ``state/estimate`` stamps): median, p99 and the deviation
   ``|interval - 10 ms|``. Beside them, measured over the same wall-clock window, two plain
-  100 Hz loops in processes of their own (:func:`reference_main`): ``time.sleep`` to the
-  next slot of a fixed 10 ms grid, and an rclpy timer (``create_timer(0.01)``) on a
-  single-threaded executor; each records ``time.time_ns()`` at every wake-up. ``missed``
-  counts the 10 ms slots with no wake-up at all.
+  100 Hz loops in processes of their own (:mod:`rwbike_bringup.bench.references`):
+  ``time.sleep`` to the next slot of a fixed 10 ms grid, and an rclpy timer
+  (``create_timer(0.01)``) on a single-threaded executor; each records ``time.time_ns()``
+  at every wake-up. ``missed`` counts the 10 ms slots with no wake-up at all.
 
 Only the window from 0.5 s after the probe had the first sample, tick and command to the
 last sample counts. In both modes the plant starts first and the other nodes once the probe
@@ -44,25 +46,33 @@ is connected to it, so the probe sees each run from its start.
 from __future__ import annotations
 
 import argparse
-import bisect
-import json
 import math
 import os
-import signal
-import subprocess
-import sys
 import tempfile
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from rwbike_bringup.bench.framework import BenchError, Section, ensure_isolation
+from rwbike_bringup.bench.references import References
+from rwbike_bringup.bench.stats import (
+    in_window,
+    interval_stats,
+    latency_stats,
+    match_commands,
+)
+from rwbike_bringup.loop import prepare_loop
+from rwbike_bringup.probe import Probe, deep
+from rwbike_msgs_py import contract, convert
 
 #: The control period of the loop (plant.yaml, controller.yaml), s.
 PERIOD_S = 0.01
-#: ROS domain of the bench's processes when ``ROS_DOMAIN_ID`` is not set.
-DEFAULT_DOMAIN_ID = 91
 #: (strategy, sensing) of the lockstep runs.
 LOCKSTEP_CASES = (('lqr', 'ideal'), ('lmpc', 'ideal'), ('nmpc', 'ideal'), ('lqr', 'imu'))
 #: Strategies of the realtime runs (ideal sensing).
@@ -75,210 +85,12 @@ WARMUP_S = 0.5
 START_TIMEOUT_S = 60.0
 #: Longest wait (wall) after the plant's end for the controller's report of the whole run, s.
 LAST_REPORT_WAIT_S = 5.0
-#: Kinds of plain reference loops (:func:`reference_main`).
-REFERENCE_KINDS = ('sleep', 'timer')
 
-
-class BenchError(RuntimeError):
-    """A bench run could not be measured (a process failed, a run never started); the
-    message says what. ``python -m rwbike_bringup.bench`` prints it, no traceback."""
-
-
-def ensure_isolation() -> str:
-    """This process's and its children's DDS isolation: the domain id in use (a string).
-
-    ``ROS_DOMAIN_ID`` is kept when set, else :data:`DEFAULT_DOMAIN_ID`; discovery stays on
-    this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless set otherwise. Must run
-    before rclpy is initialised.
-    """
-    os.environ.setdefault('ROS_DOMAIN_ID', str(DEFAULT_DOMAIN_ID))
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return os.environ['ROS_DOMAIN_ID']
-
-
-# --- statistics (pure) -------------------------------------------------------------------
-
-def interval_stats(stamps_ns: Sequence[int], period_s: float = PERIOD_S) -> dict:
-    """Intervals between successive stamps and their deviation from ``period_s``.
-
-    Parameters
-    ----------
-    stamps_ns : sequence of int
-        Increasing times (ns).
-    period_s : float
-        The nominal period (s).
-
-    Returns
-    -------
-    dict
-        ``intervals``; ``missed``: periods with no stamp (an interval of about k periods
-        misses k - 1); ``median_ms``, ``p99_ms``, ``max_ms`` of the intervals;
-        ``dev_median_us``, ``dev_p99_us``, ``dev_max_us`` of ``|interval - period_s|``; NaN
-        with fewer than two stamps.
-
-    Raises
-    ------
-    ValueError
-        If ``period_s`` is not a positive finite number or the stamps decrease.
-    """
-    if not (isinstance(period_s, (int, float)) and math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f'period_s must be a positive finite number of seconds, got '
-                         f'{period_s!r}')
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    intervals_s = np.diff(stamps) * 1e-9
-    if np.any(intervals_s < 0):
-        raise ValueError('stamps_ns must not decrease')
-    if intervals_s.size == 0:
-        return {'intervals': 0, 'missed': 0, **{k: math.nan for k in (
-            'median_ms', 'p99_ms', 'max_ms', 'dev_median_us', 'dev_p99_us', 'dev_max_us')}}
-    dev_s = np.abs(intervals_s - period_s)
-    missed = np.maximum(np.rint(intervals_s / period_s) - 1, 0)
-    return {'intervals': int(intervals_s.size), 'missed': int(missed.sum()),
-            'median_ms': float(np.median(intervals_s) * 1e3),
-            'p99_ms': float(np.percentile(intervals_s, 99) * 1e3),
-            'max_ms': float(intervals_s.max() * 1e3),
-            'dev_median_us': float(np.median(dev_s) * 1e6),
-            'dev_p99_us': float(np.percentile(dev_s, 99) * 1e6),
-            'dev_max_us': float(dev_s.max() * 1e6)}
-
-
-def latency_stats(samples_ns: Sequence[int]) -> dict:
-    """Median, p99 and max of latencies (ns in, ms out); NaN when there are none."""
-    arr = np.asarray(samples_ns, dtype=float) * 1e-6
-    if arr.size == 0:
-        return {'samples': 0, 'median_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan}
-    return {'samples': int(arr.size), 'median_ms': float(np.median(arr)),
-            'p99_ms': float(np.percentile(arr, 99)), 'max_ms': float(arr.max())}
-
-
-@dataclass
-class Chain:
-    """The stages of sensor-to-command latencies, one entry per matched tick (ns)."""
-
-    total: list = field(default_factory=list)
-    tick_wait: list = field(default_factory=list)
-    compute: list = field(default_factory=list)
-    transport: list = field(default_factory=list)
-    unmatched: int = 0
-
-
-def match_commands(samples: dict, estimates: Sequence[tuple], commands: Sequence[tuple]
-                   ) -> Chain:
-    """Pair each tick's state with its sample and its command; the latency of each stage.
-
-    Parameters
-    ----------
-    samples : dict
-        ``{state values (tuple): source stamps of the samples with these values (ns)}``;
-        the newest one published before the tick is the one the tick used.
-    estimates : sequence of (source_ns, tick_ns, values)
-        The controller's ``state/estimate`` messages: when it published them, its tick time
-        (the header stamp) and the state (same tuple layout as ``samples``).
-    commands : sequence of (source_ns, received_ns)
-        The commands: when the controller published them and when they arrived.
-
-    Returns
-    -------
-    Chain
-        For each estimate whose values are those of a sample published before its tick
-        and that follows a command published at or after its tick time: total = command
-        received - sample source; tick_wait = tick - sample source; compute = command
-        source - tick; transport = command received - command source. The rest are
-        counted in ``unmatched``.
-    """
-    commands = sorted(commands)
-    sources = [c[0] for c in commands]
-    chain = Chain()
-    for est_source, tick_ns, values in estimates:
-        candidates = sorted(samples.get(values, ()))
-        k = bisect.bisect_right(candidates, tick_ns) - 1
-        # The command of this tick: the last one published before its estimate, and not
-        # before its tick (published in the same callback, command first).
-        i = bisect.bisect_right(sources, est_source) - 1
-        if k < 0 or i < 0 or sources[i] < tick_ns:
-            chain.unmatched += 1
-            continue
-        sample_ns = candidates[k]
-        cmd_source, cmd_received = commands[i]
-        chain.total.append(cmd_received - sample_ns)
-        chain.tick_wait.append(tick_ns - sample_ns)
-        chain.compute.append(cmd_source - tick_ns)
-        chain.transport.append(cmd_received - cmd_source)
-    return chain
-
-
-def in_window(stamps_ns: Sequence[int], start_ns: int, end_ns: int) -> list[int]:
-    """The stamps within ``[start_ns, end_ns]``, sorted."""
-    return sorted(s for s in stamps_ns if start_ns <= s <= end_ns)
-
-
-# --- probe -------------------------------------------------------------------------------
 
 def _info_ns(info, key: str) -> int:
     """A stamp of a message's DDS info (ns); the local clock if the middleware gave none."""
     value = info.get(key, 0) if isinstance(info, dict) else 0
     return int(value) if value else time.time_ns()
-
-
-class Probe:
-    """An rclpy node in the bench process that observes a run (own context and executor)."""
-
-    def __init__(self, name: str = 'bench_probe'):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        self.context = rclpy.context.Context()
-        rclpy.init(context=self.context)
-        self.node = Node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._subscriptions: list = []
-        self._dropped: list = []
-
-    def subscribe(self, msg_type, topic: str, callback, qos):
-        """Subscribe for the current run (:meth:`unsubscribe_all` ends it); the
-        subscription."""
-        sub = self.node.create_subscription(msg_type, topic, callback, qos)
-        self._subscriptions.append(sub)
-        return sub
-
-    def drop(self, sub) -> None:
-        """Unsubscribe ``sub`` after the callback that calls this (it has seen enough)."""
-        self._dropped.append(sub)
-
-    def unsubscribe_all(self) -> None:
-        for sub in self._subscriptions:
-            self.node.destroy_subscription(sub)
-        self._subscriptions, self._dropped = [], []
-
-    def spin_until(self, predicate, timeout_s: float) -> bool:
-        """Process callbacks until ``predicate()`` holds; ``False`` after ``timeout_s``."""
-        end = time.monotonic() + timeout_s
-        while not predicate():
-            if time.monotonic() > end:
-                return False
-            self.executor.spin_once(timeout_sec=0.05)
-            while self._dropped:
-                sub = self._dropped.pop()
-                if sub in self._subscriptions:
-                    self._subscriptions.remove(sub)
-                    self.node.destroy_subscription(sub)
-        return True
-
-    def close(self) -> None:
-        import rclpy
-        self.unsubscribe_all()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-def _deep(qos, depth: int = 1000):
-    """``qos`` with a deeper history: the probe must not lose a sample when it lags."""
-    import copy
-    deep = copy.copy(qos)
-    deep.depth = depth
-    return deep
 
 
 def _run_loop(loop, probe: Probe, duration_s: float, what: str, plant_subs=(),
@@ -293,9 +105,8 @@ def _run_loop(loop, probe: Probe, duration_s: float, what: str, plant_subs=(),
     """
     try:
         loop.start('plant')
-        if not probe.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in plant_subs)
-                                or loop.processes['plant'].poll() is not None,
-                                START_TIMEOUT_S):
+        if not probe.wait(lambda: all(s.get_publisher_count() >= 1 for s in plant_subs)
+                          or loop.processes['plant'].poll() is not None, START_TIMEOUT_S):
             raise BenchError(f'{what}: the probe did not connect to the plant within '
                              f'{START_TIMEOUT_S:.0f} s')
         loop.start()
@@ -304,19 +115,18 @@ def _run_loop(loop, probe: Probe, duration_s: float, what: str, plant_subs=(),
         timeout_s = START_TIMEOUT_S + 5.0 * duration_s
         # The run is over when the plant ends; a node that dies ends it too (no point in
         # waiting for a plant that waits for it).
-        probe.spin_until(lambda: any(p.poll() is not None for p in loop.processes.values()),
-                         timeout_s)
+        probe.wait(lambda: any(p.poll() is not None for p in loop.processes.values()),
+                   timeout_s)
         died = [n for n, p in loop.processes.items() if n != 'plant' and p.poll() is not None]
         ended = loop.processes['plant'].poll() is not None
         # Whatever the nodes published last is still on its way to the probe.
-        end = time.monotonic() + 0.3
-        probe.spin_until(lambda: time.monotonic() > end, 1.0)
+        probe.spin_for(0.3)
         if ended and not died:
-            probe.spin_until(last_report, LAST_REPORT_WAIT_S)
+            probe.wait(last_report, LAST_REPORT_WAIT_S)
     finally:
         codes = loop.stop()
     if died or not ended or codes.get('plant') != 0:
-        tails = '\n'.join(f'--- {n} ---\n{loop.log_text(n)[-1500:]}' for n in loop.processes)
+        tails = loop.log_tails(1500)
         if died:
             state = f'{", ".join(died)} ended before the plant'
         elif not ended:
@@ -332,8 +142,6 @@ def _run_loop(loop, probe: Probe, duration_s: float, what: str, plant_subs=(),
 #: (s): the run's start and end are then known to this, and the last report is recent.
 DIAG_PERIOD_S = 0.2
 
-
-# --- lockstep ----------------------------------------------------------------------------
 
 def lockstep_run(probe: Probe, strategy: str, sensing: str, duration_s: float,
                  log_dir: Path) -> dict:
@@ -351,12 +159,6 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, duration_s: float,
     BenchError
         If the run does not start or end, or the plant's diagnostics lack its times.
     """
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rosgraph_msgs.msg import Clock
-
-    from rwbike_bringup.loop import prepare_loop
-    from rwbike_msgs_py import contract, convert
-
     plant_reports: list[tuple[int, dict]] = []   # (received_ns, values)
     controller: dict = {}
     first_clock: list[tuple[int, int]] = []     # (received_ns, t_0 ns)
@@ -379,7 +181,7 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, duration_s: float,
                 controller.update(values)
 
     diag = probe.subscribe(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag,
-                           _deep(contract.DIAGNOSTICS_QOS, 100))
+                           deep(contract.DIAGNOSTICS_QOS, 100))
     clock = probe.subscribe(Clock, contract.CLOCK_TOPIC, on_clock, contract.CLOCK_QOS)
     label = f'{strategy}/{sensing}'
     fast_diag = {'diagnostics_period_s': DIAG_PERIOD_S}
@@ -423,8 +225,6 @@ def _float(text, default: float = math.nan) -> float:
         return default
 
 
-# --- realtime ----------------------------------------------------------------------------
-
 @dataclass
 class RealtimeRecord:
     """What the probe saw of one realtime run (stamps in ns, system clock)."""
@@ -466,12 +266,6 @@ def realtime_run(probe: Probe, strategy: str, duration_s: float,
     BenchError
         If the run does not start or end.
     """
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
-
-    from rwbike_bringup.loop import prepare_loop
-    from rwbike_msgs_py import contract, convert
-
     rec = RealtimeRecord()
 
     def on_truth(msg, info):
@@ -488,10 +282,10 @@ def realtime_run(probe: Probe, strategy: str, duration_s: float,
         rec.commands.append((_info_ns(info, 'source_timestamp'),
                              _info_ns(info, 'received_timestamp')))
 
-    qos = _deep(contract.STREAM_QOS)
+    qos = deep(contract.STREAM_QOS)
     truth = probe.subscribe(JointState, contract.TRUE_STATE_TOPIC, on_truth, qos)
     probe.subscribe(JointState, contract.ESTIMATE_TOPIC, on_estimate, qos)
-    probe.subscribe(Float64, contract.VOLTAGE_TOPIC, on_command, _deep(contract.COMMAND_QOS))
+    probe.subscribe(Float64, contract.VOLTAGE_TOPIC, on_command, deep(contract.COMMAND_QOS))
     loop = prepare_loop('realtime', 'ideal', strategy, TILT_DEG, duration_s, log_dir=log_dir,
                         plant_params={'hold_until_controller': True})
     try:
@@ -502,108 +296,9 @@ def realtime_run(probe: Probe, strategy: str, duration_s: float,
     return rec
 
 
-# --- plain reference loops -----------------------------------------------------------------
-
-class References:
-    """The plain 100 Hz loops (:func:`reference_main`), one process each, while runs go on."""
-
-    def __init__(self, period_s: float = PERIOD_S, kinds: Sequence[str] = REFERENCE_KINDS):
-        self.procs = {
-            kind: subprocess.Popen(
-                [sys.executable, '-m', 'rwbike_bringup.bench_ros', 'reference', kind,
-                 '--period-s', repr(period_s)],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            for kind in kinds}
-        self.stamps: dict[str, list[int]] = {}
-
-    def stop(self) -> dict[str, list[int]]:
-        """Stop every loop (SIGINT by pid) and read its stamps; ``{kind: stamps_ns}``."""
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                os.kill(proc.pid, signal.SIGINT)
-        errors = []
-        for kind, proc in self.procs.items():
-            try:
-                out, err = proc.communicate(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                out, err = proc.communicate()
-            try:
-                self.stamps[kind] = [int(s) for s in json.loads(out)['stamps_ns']]
-            except (ValueError, KeyError, TypeError):
-                errors.append(f'{kind} (status {proc.returncode}): {err.strip()[-800:]}')
-        if errors:
-            raise BenchError('a reference loop gave no stamps: ' + '; '.join(errors))
-        return self.stamps
-
-
-def _sleep_loop(period_s: float, stop: list) -> list[int]:
-    """``time.sleep`` to the next slot of a fixed grid (monotonic); wake-up stamps.
-
-    Slots already past are skipped, as an rcl timer does, so that a stall of the process
-    shows as one long interval in both references.
-    """
-    stamps = []
-    deadline = time.monotonic()
-    while not stop:
-        deadline += period_s
-        now = time.monotonic()
-        if deadline < now:
-            deadline += math.ceil((now - deadline) / period_s) * period_s
-        time.sleep(deadline - now)
-        stamps.append(time.time_ns())
-    return stamps
-
-
-def _timer_loop(period_s: float) -> list[int]:
-    """An rclpy timer at ``period_s`` on a single-threaded executor; callback stamps."""
-    from rclpy.node import Node
-
-    from rwbike_msgs_py import entry
-
-    stamps: list[int] = []
-
-    def make_node() -> Node:
-        node = Node('bench_reference_timer')
-        node.create_timer(period_s, lambda: stamps.append(time.time_ns()))
-        return node
-
-    entry.run_node(make_node)
-    return stamps
-
-
-def reference_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rwbike_bringup.bench_ros reference {sleep,timer}``: a plain 100 Hz loop.
-
-    Runs until SIGINT or SIGTERM, then prints ``{"kind", "period_s", "stamps_ns"}`` (JSON)
-    with ``time.time_ns()`` at every wake-up.
-    """
-    parser = argparse.ArgumentParser(prog='python -m rwbike_bringup.bench_ros reference')
-    parser.add_argument('kind', choices=REFERENCE_KINDS)
-    parser.add_argument('--period-s', type=float, default=PERIOD_S)
-    args = parser.parse_args(argv)
-    if not (math.isfinite(args.period_s) and 0 < args.period_s <= 1.0):
-        parser.error(f'--period-s must be in (0, 1] s, got {args.period_s!r}')
-    if args.kind == 'sleep':
-        stop: list = []
-
-        def on_signal(signum, frame):
-            stop.append(signum)
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        stamps = _sleep_loop(args.period_s, stop)
-    else:
-        ensure_isolation()
-        stamps = _timer_loop(args.period_s)
-    json.dump({'kind': args.kind, 'period_s': args.period_s, 'stamps_ns': stamps}, sys.stdout)
-    sys.stdout.write('\n')
-    return 0
-
-
-# --- the section -------------------------------------------------------------------------
+# --- the section ----------------------------------------------------------------------
 
 def _lockstep_section(probe: Probe, options, log_dir: Path):
-    from rwbike_bringup.bench import Section
     duration_s = options.lockstep_duration_s
     cases = LOCKSTEP_CASES[:1] if options.quick else LOCKSTEP_CASES
     rows = [lockstep_run(probe, strategy, sensing, duration_s, log_dir)
@@ -628,10 +323,9 @@ def _lockstep_section(probe: Probe, options, log_dir: Path):
 
 
 def _realtime_sections(probe: Probe, options, log_dir: Path):
-    from rwbike_bringup.bench import Section
     duration_s = options.realtime_duration_s
     strategies = REALTIME_STRATEGIES[:1] if options.quick else REALTIME_STRATEGIES
-    refs = References()
+    refs = References(log_dir, PERIOD_S)
     records = {}
     try:
         for strategy in strategies:
@@ -652,12 +346,12 @@ def _realtime_sections(probe: Probe, options, log_dir: Path):
                                 max_tilt_deg=math.degrees(rec.max_tilt_rad))
         commands = in_window([c[0] for c in rec.commands], start, end)
         ticks = in_window([e[1] for e in rec.estimates], start, end)
-        cmd_stats = interval_stats(commands)
+        cmd_stats = interval_stats(commands, PERIOD_S)
         jitter_rows.append({'item': f'{strategy}: controller commands (publish)', **cmd_stats})
         jitter_rows.append({'item': f'{strategy}: controller ticks (estimate stamp)',
-                            **interval_stats(ticks)})
+                            **interval_stats(ticks, PERIOD_S)})
         for kind, label in (('sleep', 'time.sleep loop'), ('timer', 'rclpy timer')):
-            ref = interval_stats(in_window(ref_stamps[kind], start, end))
+            ref = interval_stats(in_window(ref_stamps[kind], start, end), PERIOD_S)
             ratio = (cmd_stats['dev_p99_us'] / ref['dev_p99_us']
                      if ref['dev_p99_us'] > 0 else math.nan)
             jitter_rows.append({'item': f'{strategy}: reference {label}', **ref,
@@ -705,10 +399,10 @@ def ros_section(options: argparse.Namespace) -> list:
     """The ``ros`` bench section: lockstep real-time factor, realtime latency and jitter.
 
     Options used: ``lockstep_duration_s``, ``realtime_duration_s``, ``quick`` (one
-    strategy each) — see :func:`rwbike_bringup.bench.build_parser`.
+    strategy each) — see :func:`rwbike_bringup.bench.cli.build_parser`.
     """
     domain = ensure_isolation()
-    probe = Probe()
+    probe = Probe('bench_probe')
     try:
         with tempfile.TemporaryDirectory(prefix='rwbike-bench-') as tmp:
             sections = [_lockstep_section(probe, options, Path(tmp))]
@@ -718,76 +412,3 @@ def ros_section(options: argparse.Namespace) -> list:
     sections[0].notes.append(f'ROS_DOMAIN_ID {domain}, '
                              f'{os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")} discovery.')
     return sections
-
-
-def bags_section(options: argparse.Namespace) -> list:
-    """The ``bags`` bench section: recorder sustained rate, analysis time, writer throughput.
-
-    The figures are :mod:`rwbike_msgs_py.bag_bench`'s; the analysis timed is ``rwbike
-    analyze``'s (:func:`rwbike_bringup.commands.analyze.analyze_bag`: reading the bag,
-    the series, the criteria). ``options.quick`` tries fewer rates for less time.
-    """
-    from rwbike_bringup.bench import Section
-    from rwbike_bringup.commands.analyze import analyze_bag
-    from rwbike_msgs_py import bag_bench
-
-    domain = ensure_isolation()
-    if options.quick:
-        rates, hold_s, minutes, repeats, messages = (500.0, 2000.0), 0.5, 0.25, 1, 10_000
-    else:
-        rates, hold_s, minutes, repeats = bag_bench.DEFAULT_RATES_HZ, 2.0, 1.0, 3
-        messages = 50_000
-    recorder = bag_bench.recorder_sustained_rate(rates_hz=rates, duration_s=hold_s)
-    analysis = bag_bench.analysis_time_per_minute(minutes=minutes, repeats=repeats,
-                                                  analyze=analyze_bag)
-    reading = bag_bench.analysis_time_per_minute(minutes=minutes, repeats=repeats)
-    writer = bag_bench.writer_throughput(messages)
-    sustained = recorder['sustained_rate_hz']
-    top = sustained >= max(rates)
-    summary = Section(
-        name='bags', title='bags: recorder, analysis, writer',
-        columns=['item', 'value', 'unit'],
-        rows=[
-            {'item': 'recorder sustained rate (no drops)' + (' >=' if top else ''),
-             'value': float(sustained), 'unit': 'msgs/s'},
-            {'item': 'rwbike analyze per recorded minute', 'value': analysis['s_per_minute'],
-             'unit': 's/min'},
-            {'item': 'reading + series alone (bag.run_series)', 'value': reading['s_per_minute'],
-             'unit': 's/min'},
-            {'item': 'bag writer alone (no ROS)', 'value': writer['msgs_per_s'],
-             'unit': 'msgs/s'},
-        ],
-        notes=[
-            f'recorder: the real recorder process records sensor_msgs/Imu '
-            f'({recorder["message_bytes"]} B serialized) that a publisher sends at each '
-            f'rate for {hold_s:g} s; the highest rate with every message in the bag and the '
-            'publisher keeping up (>= 95 %) counts' + (' (it is the highest tried: the '
-                                                       'sustained rate is at least that)'
-                                                       if top else '') + '.',
-            f'analysis: {minutes:g} min of a run at the contract\'s rates '
-            f'({analysis["messages"]} messages, {analysis["bag_bytes"] / 1e6:.2f} MB), best '
-            f'of {repeats}, divided by its length; reading + series is the bag reading part '
-            'alone (rwbike_msgs_py.bag.run_series).',
-            f'writer: {writer["messages"]} IMU-sized messages through the MCAP writer.',
-            f'ROS_DOMAIN_ID {domain}.',
-        ])
-    runs = Section(
-        name='bags', title='bags: recorder runs (one recorder process per rate)',
-        columns=['rate_hz', 'published', 'recorded', 'dropped', 'publish_rate_hz'],
-        rows=recorder['runs'])
-    return [summary, runs]
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rwbike_bringup.bench_ros reference ...`` (the plain loops)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ['reference']:
-        return reference_main(argv[1:])
-    print('usage: python -m rwbike_bringup.bench_ros reference {sleep,timer} [--period-s S]\n'
-          '(the ROS benchmarks themselves: python -m rwbike_bringup.bench --only ros)',
-          file=sys.stderr)
-    return 2
-
-
-if __name__ == '__main__':
-    sys.exit(main())

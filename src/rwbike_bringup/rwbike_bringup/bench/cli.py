@@ -1,140 +1,37 @@
-"""Timing figures of the workspace (``make bench``): printed, never asserted.
+"""``python -m rwbike_bringup.bench`` (``make bench``): the options, the sections, main.
 
-``python -m rwbike_bringup.bench [--only core,ros,bags] [--quick] [--json]``
-
-The figures are a list of *sections* (:data:`SECTIONS`); each is a function that takes the
-parsed options and returns a :class:`Section` (a titled table) or a list of them. The core
-section's figures come from :mod:`rwbike_bringup.bench_core`; the ROS loop and bag benchmarks
-(:mod:`rwbike_bringup.bench_ros`) add theirs as entries of the list, naming the function
-as ``'module:function'`` so that it is imported only when it runs (rclpy stays out of the
-core section)::
-
-    BenchSection('ros', 'the three-process loop ...', 'rwbike_bringup.bench_ros:ros_section')
-
-A section that needs options of its own adds them in :func:`build_parser`.
-
-This machine is noisy (two shared cores), so every section measures a plain reference in
-the same run and gives the figures also as ratios to it.
+``python -m rwbike_bringup.bench [--only core,ros,bags,sweep] [--quick] [--json] ...``
+runs the sections of :data:`SECTIONS` in order and prints their tables (or strict JSON:
+``machine``, then ``sections``). A section is registered here with its function
+(:class:`rwbike_bringup.bench.framework.BenchSection`); one that needs options of its own
+adds them in :func:`build_parser`. The options and the figures: ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import os
 import platform
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from rwbike_bringup import bench_core
-from rwbike_bringup.bench_ros import BenchError
-from rwbike_bringup.output import format_table, print_json
+from rwbike_bringup.bench import bags, core, ros, sweep
+from rwbike_bringup.bench.framework import BenchError, BenchSection
+from rwbike_bringup.output import print_json
 from rwbike_control.strategies import NMPC_SOLVERS, SOLVERS, STRATEGIES
 
-
-@dataclass
-class Section:
-    """The result of one bench section: a table with a title, and notes.
-
-    Attributes
-    ----------
-    name : str
-        Short name (``--section`` selects by it).
-    title : str
-        One line saying what was measured.
-    columns : list of str
-        Keys of each row, in print order.
-    rows : list of dict
-        One dict per measured item (numbers in SI units; names say the unit).
-    notes : list of str
-        Remarks printed under the table (reference, conditions).
-    """
-
-    name: str
-    title: str
-    columns: list
-    rows: list
-    notes: list = field(default_factory=list)
-
-    def as_dict(self) -> dict:
-        """Plain data for JSON output."""
-        return {'name': self.name, 'title': self.title, 'columns': list(self.columns),
-                'rows': list(self.rows), 'notes': list(self.notes)}
-
-    def text(self) -> str:
-        """The section as printed text."""
-        def cell(value):
-            if isinstance(value, float):
-                return f'{value:.4g}' if math.isfinite(value) else str(value)
-            return str(value)
-        body = [[cell(row.get(c, '')) for c in self.columns] for row in self.rows]
-        lines = [f'== {self.title}', format_table(self.columns, body)]
-        lines += [f'   {note}' for note in self.notes]
-        return '\n'.join(lines)
-
-
-@dataclass(frozen=True)
-class BenchSection:
-    """A registered bench section.
-
-    Attributes
-    ----------
-    name : str
-        Name for ``--section``.
-    description : str
-        One line for ``--help``.
-    function : callable or str
-        ``function(options) -> Section``, or its ``'module:function'`` path (imported when
-        the section runs).
-    """
-
-    name: str
-    description: str
-    function: Callable[[argparse.Namespace], Section] | str
-
-    def run(self, options: argparse.Namespace) -> list[Section]:
-        """Run the section with the parsed options; its tables."""
-        func = self.function
-        if isinstance(func, str):
-            module, _, attr = func.partition(':')
-            func = getattr(importlib.import_module(module), attr)
-        result = func(options)
-        return [result] if isinstance(result, Section) else list(result)
-
-
-# --- the core section --------------------------------------------------------------------
-
-def core_section(options: argparse.Namespace) -> Section:
-    """One control computation per strategy, solver and horizon (:mod:`.bench_core`)."""
-    ticks = options.ticks or (QUICK_TICKS if options.quick else DEFAULT_TICKS)
-    rows, notes = bench_core.core_rows(ticks, tilt_deg=options.tilt_deg,
-                                       horizons=options.horizon or bench_core.HORIZONS,
-                                       strategies=options.strategy or STRATEGIES,
-                                       solvers=options.solver)
-    return Section(name='core', title=f'core: one control computation per strategy, solver '
-                   f'and horizon (states of the {options.tilt_deg:g} deg closed loop)',
-                   columns=list(bench_core.COLUMNS), rows=rows, notes=notes)
-
-
-#: Control ticks per strategy of the core section (``--ticks``), and with ``--quick``.
-DEFAULT_TICKS = 1000
-QUICK_TICKS = 100
-
-#: The bench sections, in the order they run. Others append theirs (see the module doc).
+#: The bench sections, in the order they run.
 SECTIONS: list[BenchSection] = [
-    BenchSection('core', 'strategy.compute in the offline closed loop', core_section),
+    BenchSection('core', 'strategy.compute in the offline closed loop', core.core_section),
     BenchSection('ros', 'the three-process loop: lockstep real-time factor, realtime '
-                 'latency and period jitter', 'rwbike_bringup.bench_ros:ros_section'),
+                 'latency and period jitter', ros.ros_section),
     BenchSection('bags', 'recorder sustained rate, analysis time per recorded minute',
-                 'rwbike_bringup.bench_ros:bags_section'),
+                 bags.bags_section),
     BenchSection('sweep', 'the robustness sweep on 1 and 2 local workers and a 2-worker '
-                 'Dask cluster: speed-up, identical results.csv',
-                 'rwbike_bringup.bench_sweep:sweep_section'),
+                 'Dask cluster: speed-up, identical results.csv', sweep.sweep_section),
 ]
 
 
@@ -194,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'runs, fewer recorder rates (figures are rougher)')
     parser.add_argument('--ticks', type=_positive_int, default=None,
                         help=f'control ticks per strategy in the core section (default: '
-                             f'{DEFAULT_TICKS}, {QUICK_TICKS} with --quick)')
+                             f'{core.DEFAULT_TICKS}, {core.QUICK_TICKS} with --quick)')
     parser.add_argument('--lockstep-duration-s', type=_duration, default=None,
                         help='simulated seconds of each lockstep run in the ros section '
                              '(default: 10, 2 with --quick)')
@@ -212,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
                              f'{", ".join(SOLVERS["lmpc"])})')
     parser.add_argument('--horizon', action='append', type=_positive_int, default=None,
                         help='only this MPC horizon N in the core section (repeatable; '
-                             f'default: {", ".join(map(str, bench_core.HORIZONS))})')
+                             f'default: {", ".join(map(str, core.HORIZONS))})')
     parser.add_argument('--json', action='store_true', help='print strict JSON')
     return parser
 
@@ -267,6 +164,3 @@ def main(argv: list[str] | None = None) -> int:
         print('\n\n'.join(r.text() for r in results))
     return 0
 
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -1,8 +1,7 @@
-"""The core bench: one control computation per strategy, solver and horizon (no ROS).
+"""The bench's ``core`` section: one control computation per strategy, solver and horizon.
 
-What ``make bench`` prints in its core section (:mod:`rwbike_bringup.bench` turns the rows
-into its table; this module knows nothing of the bench's other sections). For each horizon
-N (5, 20, 50 by default):
+What ``make bench`` prints in its core section (:func:`core_section`; the rows are
+:func:`core_rows`). For each horizon N (5, 20, 50 by default):
 
 1. **The reference**: the NMPC solved by IPOPT to a tight tolerance (1e-14, bounds not
    relaxed) runs the offline closed
@@ -27,6 +26,7 @@ each row's median is divided by the median of the LQR calls beside it.
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from rwbike_bringup.bench.framework import Section
 from rwbike_control import closed_loop
 from rwbike_control.strategies import (
     SOLVERS,
@@ -49,6 +50,9 @@ from rwbike_plant.model import linear_model, preset
 
 #: The horizons of the core section.
 HORIZONS = (5, 20, 50)
+#: Control ticks per strategy of the core section (``--ticks``), and with ``--quick``.
+DEFAULT_TICKS = 1000
+QUICK_TICKS = 100
 #: The columns of a row, in print order.
 COLUMNS = ('item', 'ticks', 'median_us', 'p99_us', 'max_us', 'median_x_lqr', 'failures',
            'max_diff_v')
@@ -297,3 +301,19 @@ def core_rows(ticks: int, tilt_deg: float = 3.0, horizons: Sequence[int] = HORIZ
         f'the figure to read. Reference solves that failed: {reference_failures}.',
     ]
     return rows, notes
+
+
+def core_section(options: argparse.Namespace) -> Section:
+    """The ``core`` section: one control computation per strategy, solver and horizon.
+
+    Options used: ``ticks``, ``quick``, ``tilt_deg``, ``horizon``, ``strategy``, ``solver``
+    (see :func:`rwbike_bringup.bench.cli.build_parser`).
+    """
+    ticks = options.ticks or (QUICK_TICKS if options.quick else DEFAULT_TICKS)
+    rows, notes = core_rows(ticks, tilt_deg=options.tilt_deg,
+                            horizons=options.horizon or HORIZONS,
+                            strategies=options.strategy or STRATEGIES,
+                            solvers=options.solver)
+    return Section(name='core', title=f'core: one control computation per strategy, solver '
+                   f'and horizon (states of the {options.tilt_deg:g} deg closed loop)',
+                   columns=list(COLUMNS), rows=rows, notes=notes)
