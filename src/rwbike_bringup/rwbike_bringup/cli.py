@@ -6,6 +6,8 @@ Each subcommand lives in its own module of :mod:`rwbike_bringup.commands` with a
 returns the exit code. A command module parses its arguments, calls the library
 (``rwbike_bringup`` and the other packages) and prints; it holds no computation of its
 own. A ``ValueError`` (bad input) becomes a one-line message and exit 2.
+
+The commands and what they compute: README.md; the modules: docs/architecture.md.
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """The error type of the ``rwbike`` command (in its own module so that running
-``python -m rwbike_bringup.cli`` and importing the subcommands share one class)."""
+``python -m rwbike_bringup.cli`` and importing the subcommands share one class).
+
+docs/architecture.md (rwbike_bringup: which module to open).
+"""
 
 
 class CommandError(Exception):

@@ -1,4 +1,7 @@
-"""Printing helpers shared by the ``rwbike`` subcommands (plain text and ``--json``)."""
+"""Printing helpers shared by the ``rwbike`` subcommands (plain text and ``--json``).
+
+docs/architecture.md (rwbike_bringup: which module to open).
+"""
 
 from __future__ import annotations
 

@@ -5,6 +5,8 @@ wheel's angular speed (rad/s), (c) the motor voltage input (V, drawn as held ste
 ±limit dashed). Several runs are overlaid, one line per run in every panel, with a legend.
 Matplotlib's Agg canvas is used directly (no pyplot, no display, no global state), so the
 figures can be built in tests and inspected (``fig.axes[i].get_lines()``).
+
+The study draws them (docs/reproduction.md, The study over ROS 2).
 """
 
 from __future__ import annotations

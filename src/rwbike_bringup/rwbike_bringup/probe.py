@@ -12,6 +12,8 @@ A probe has a context of its own (its ROS domain can differ from this process's:
 runs each scenario in its own domain) and installs no signal handlers (a Ctrl-C stays the
 program's). Subscriptions made with :meth:`Probe.subscribe` are the current observation's:
 :meth:`Probe.unsubscribe_all` ends them, so one probe serves run after run.
+
+docs/nodes.md (The executables), docs/architecture.md (Starting the processes).
 """
 
 from __future__ import annotations

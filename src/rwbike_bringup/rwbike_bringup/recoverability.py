@@ -15,6 +15,8 @@ are independent); :func:`report` turns the brackets into the report (the JSON of
 
 The ROS loop's figure is measured apart (:mod:`rwbike_bringup.recover_ros`): its runs are
 processes of their own, one at a time.
+
+How each figure is computed: docs/recoverability.md.
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@
   and each strategy's region of attraction (its boundary) in the plane.
 - ``design.png``: the physical limit against supply voltage, gear ratio and wheel inertia.
 - ``delay.png``: each strategy's recoverable tilt against the input delay.
+
+docs/recoverability.md reads them.
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ as data, in one place; :func:`reproduce` runs the same scenarios offline (nonlin
 100 Hz zero-order-hold control, ±12 V) and lists each value beside the paper's.
 
 No ROS dependency: the ``rwbike paper``/``demo`` commands and the reports use it.
+
+docs/reproduction.md discusses every difference.
 """
 
 from __future__ import annotations

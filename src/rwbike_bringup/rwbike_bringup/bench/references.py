@@ -10,6 +10,8 @@ stamps as JSON::
 
 :class:`References` starts them with the one process starter
 (:class:`rwbike_bringup.processes.ProcessGroup`) and reads their stamps.
+
+How the jitter is read against them: docs/benchmarks.md (ros: realtime period jitter).
 """
 
 from __future__ import annotations

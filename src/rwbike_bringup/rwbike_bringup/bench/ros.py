@@ -2,45 +2,22 @@
 
 Every figure comes from the installed executables in their own processes
 (:mod:`rwbike_bringup.loop`, on the one process starter) and from real messages that a
-probe node in the bench process (:class:`rwbike_bringup.probe.Probe`) receives; the
-statistics are :mod:`rwbike_bringup.bench.stats`. Start-up and DDS discovery are left out
-of every figure.
+probe node in the bench process (:class:`rwbike_bringup.probe.Probe`) receives, with their
+DDS source and reception stamps; the statistics are :mod:`rwbike_bringup.bench.stats`.
+Start-up and DDS discovery are left out of every figure; in both modes the plant starts
+first and the other nodes once the probe is connected to it, so the probe sees each run
+from its start.
 
-**Lockstep real-time factor** (:func:`lockstep_run`): the plant (``mode:=lockstep``), the
-controller and, for imu sensing, the filter run ``duration_s`` simulated seconds. The run
-starts when the plant publishes its first ``/clock`` (``t_0``) and ends with the plant's
-``finished`` report on ``/diagnostics`` (its simulated time ``sim_time_s`` at the end);
-the factor is the simulated time between them over the wall time between their arrivals
-at the probe (DDS reception stamps). The probe unsubscribes from ``/clock`` after the first
-message, so it does not load the machine it measures. The plant's own figure
-(``real_time_factor``, one per 0.2 s report window while running) and the controller's
-solve times (its ``/diagnostics``) are given beside it.
+- :func:`lockstep_run`: the real-time factor of a lockstep run (the plant's first
+  ``/clock`` to its ``finished`` report), beside the plant's own figure and the controller's
+  solve times.
+- :func:`realtime_run`: what the probe receives of a realtime run with ideal sensing: the
+  sensor-to-command latency (each command paired with the ``state/true`` sample it was
+  computed from, split into the wait for the tick, the computation and the transport) and
+  the period jitter of the commands and the ticks, beside two plain 100 Hz loops
+  (:mod:`rwbike_bringup.bench.references`) over the same window.
 
-**Realtime** (:func:`realtime_run`): the plant (``mode:=realtime``, holding the bike until
-the controller is ready) and the controller with ``sensing:=ideal`` (the command is then
-computed from exactly one ``state/true`` sample). The probe receives ``state/true``,
-``state/estimate`` and ``motor/voltage_cmd`` with their DDS message info: the source stamp
-(the publisher's clock when it wrote the message) and the reception stamp (the probe's,
-when the sample arrived). Both are the system clock of this one machine.
-
-- *Sensor-to-command latency*: reception of a command at the probe minus the source stamp
-  of the ``state/true`` sample it was computed from. The sample is found by its values: the
-  controller publishes the state it used on ``state/estimate`` (stamped with its tick time)
-  right after the command, and with ideal sensing that state is the sample's, bit for bit.
-  It splits into *wait for the tick* (the controller's 100 Hz timer is not synchronised
-  with the plant's 100 Hz samples, so this is uniform over 0..10 ms), *tick to publish*
-  (the computation) and *transport* (publish to reception).
-- *Period jitter*: the intervals between the controller's commands (their source stamps)
-  and between its ticks (the ``state/estimate`` stamps): median, p99 and the deviation
-  ``|interval - 10 ms|``. Beside them, measured over the same wall-clock window, two plain
-  100 Hz loops in processes of their own (:mod:`rwbike_bringup.bench.references`):
-  ``time.sleep`` to the next slot of a fixed 10 ms grid, and an rclpy timer
-  (``create_timer(0.01)``) on a single-threaded executor; each records ``time.time_ns()``
-  at every wake-up. ``missed`` counts the 10 ms slots with no wake-up at all.
-
-Only the window from 0.5 s after the probe had the first sample, tick and command to the
-last sample counts. In both modes the plant starts first and the other nodes once the probe
-is connected to it, so the probe sees each run from its start.
+How each figure is measured and read: docs/benchmarks.md (ros).
 """
 
 from __future__ import annotations

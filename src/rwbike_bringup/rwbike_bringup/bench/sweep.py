@@ -6,6 +6,8 @@ fresh folders: on 1 local worker process, on 2, and on a ``distributed.LocalClus
 cases (workers already started; their start-up is given apart), the speed-up is the
 1-worker time over the others, measured in the same run; the three ``results.csv`` must
 be identical (reported, not asserted). On a 2-core machine the issue asks for ≥ 1.6x.
+
+docs/benchmarks.md (sweep) has the figures measured here.
 """
 
 from __future__ import annotations

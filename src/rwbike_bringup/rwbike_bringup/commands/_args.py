@@ -2,6 +2,8 @@
 
 The types turn bad numbers into :class:`argparse.ArgumentTypeError`, which argparse reports
 as ``rwbike <cmd>: error: argument --x: <message>`` with exit code 2 (no traceback).
+
+The commands: README.md.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 The analysis is :func:`rwbike_bringup.analysis.analyze_bag` (what it reads and how t_0 is
 found is said there); this module parses the arguments and prints the report.
+
+How the criteria are read: docs/reproduction.md.
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 ``rwbike bag recover BAG`` rebuilds a bag whose recording was killed before it was closed
 (:func:`rwbike_msgs_py.bag_recover.recover_bag`): the damaged file is kept as
 ``<name>.mcap.damaged``, or the recovered bag goes to ``--output DIR``.
+
+The bags themselves: docs/nodes.md and docs/reproduction.md.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 Each bag is analysed as ``rwbike analyze`` does; the result is one row per run, and with
 ``--plot DIR`` one figure with every run overlaid (Figs. 10 and 11 of the paper).
+
+The analysis is :func:`rwbike_bringup.analysis.analyze_bag`; docs/reproduction.md.
 """
 
 from __future__ import annotations

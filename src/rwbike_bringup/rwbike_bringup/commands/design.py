@@ -5,6 +5,8 @@ By default this is the paper's discrete design (DARE on the Euler-discretised eq
 K = [-435.5414, -92.4958, -0.0095, -1.1245]. ``--continuous`` gives the CARE design of
 eqs. (14)–(16) instead. The design is :func:`rwbike_bringup.design.lqr_design`; this module
 parses the arguments and prints.
+
+docs/reproduction.md (The LQR gain).
 """
 
 from __future__ import annotations

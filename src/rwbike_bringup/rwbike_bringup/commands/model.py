@@ -3,6 +3,8 @@
 Prints A and B, the open-loop eigenvalues, the rank of the controllability matrix and the
 lumped constants ``a`` and ``b`` of eq. (8): :func:`rwbike_bringup.design.describe_model`;
 this module parses the arguments and prints.
+
+docs/reproduction.md (Eq. (12) and the eigenvalues).
 """
 
 from __future__ import annotations

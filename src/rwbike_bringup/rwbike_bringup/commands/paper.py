@@ -3,6 +3,9 @@
 For each strategy and initial tilt (1°, 3°) this project's criteria beside the paper's,
 with the difference in %, marking the differences above the tolerance (10 %) and whether
 the entry is required. Exit code 1 when a required entry is outside the tolerance.
+
+The computation is :func:`rwbike_bringup.reproduction.reproduce`; docs/reproduction.md
+(Tables 2 and 3).
 """
 
 from __future__ import annotations

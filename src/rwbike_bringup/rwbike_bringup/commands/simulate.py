@@ -2,6 +2,8 @@
 
 The run and its summary are :mod:`rwbike_bringup.simulation` (what is simulated is said
 there); this module parses the arguments, writes ``--csv`` and prints.
+
+docs/reproduction.md (one run), docs/estimation.md (imu sensing).
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@ on local worker processes (``--workers N``, default: one per CPU) or on a Dask c
 (``--scheduler tcp://host:port``); ``--out DIR`` gets ``results.csv`` and the figures
 (:mod:`rwbike_bringup.sweep`). Exit code 0 when every case has its row, 1 when some were
 lost (they are listed; ``--resume`` runs just those), 2 for bad input.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations

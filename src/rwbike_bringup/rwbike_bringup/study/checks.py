@@ -8,6 +8,8 @@ count them, :func:`check_clean`) and, for IMU sensing, a filter that had finishe
 calibration when the bike was let go (:func:`check_calibrated`). A run that fails a check
 raises :class:`RunError` and is run again (:mod:`.runner`); what is reported is always a
 clean lockstep run, the same whenever it is run. :func:`outcome` names what the bike did.
+
+docs/reproduction.md (The study over ROS 2).
 """
 
 from __future__ import annotations

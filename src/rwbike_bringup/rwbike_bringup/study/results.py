@@ -7,6 +7,8 @@ the paper's Tables 2 and 3 and the offline closed loop (:func:`offline_values`,
 tables as rows of text, :func:`summary_text` what ``rwbike demo`` prints;
 :func:`write_results` writes ``results.json`` with the machine's description
 (:func:`environment`). The report is :mod:`.report`.
+
+docs/reproduction.md (The study over ROS 2) reads the tables.
 """
 
 from __future__ import annotations

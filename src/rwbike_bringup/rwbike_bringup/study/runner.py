@@ -14,17 +14,12 @@ run again (``retries``); then it writes ``results.json`` (:mod:`.results`) and
     report.md                the tables, the runs, the figures, the environment
 
 The processes of an attempt (:func:`run_attempt`) are started by the one process starter
-(:class:`rwbike_bringup.processes.ProcessGroup`) in stages, because DDS discovery between
-two processes takes anything from milliseconds to about 3 s here, each pair on its own, and
-the plant starts the run once *it* is matched with the controller: a recorder started beside
-them could join after the first samples. So the recorder, the plant (and the filter) start
-first; once the recorder has subscribed to their topics the plant is held (``SIGSTOP``: it
-cannot start the run, and nothing it would publish is lost) and the controller started;
-once the recorder has the controller's topics too, the plant goes on (``SIGCONT``) and
-starts the run as usual. A probe in the run's domain (:class:`rwbike_bringup.probe.Probe`,
-:class:`rwbike_bringup.recorder.RecorderWatch`) sees the recorder's subscriptions on the
-graph and its ready topic; it subscribes to nothing the plant counts. The whole story:
-``docs/architecture.md`` (Starting the processes).
+(:class:`rwbike_bringup.processes.ProcessGroup`) in stages: the recorder, the plant (and the
+filter); once the recorder has subscribed to their topics the plant is held (``SIGSTOP``)
+and the controller started; once the recorder has the controller's topics too, the plant
+goes on. A probe in the run's domain (:class:`rwbike_bringup.recorder.RecorderWatch`) sees
+the recorder's subscriptions on the graph and its ready topic. Why it is staged:
+docs/architecture.md (Starting the processes).
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ with the worker's pid and exit code, the other workers go on with the rest. Dask
 worker processes get one BLAS thread from Dask (its ``distributed.nanny.pre-spawn-environ``
 default); start them with ``--nthreads 1``. Dask re-runs the tasks of a worker that dies on
 the others; a task it gives up on (``KilledWorker``) is reported lost.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations

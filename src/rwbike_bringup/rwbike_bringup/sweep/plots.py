@@ -5,6 +5,8 @@
 - ``recovered_vs_<column>.png``, one per varying axis: the share recovered against that
   axis (its values on a grid; eight bins of equal count for Monte-Carlo draws), one line
   per strategy and sensing.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 On a terminal the bar is redrawn in place; otherwise (a log, CI) a line is printed at every
 tenth of the work and at the end.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations

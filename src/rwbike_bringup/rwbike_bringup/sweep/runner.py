@@ -5,6 +5,8 @@
 :func:`rwbike_control.recovery.tasks.run_case_task`), records each result as it comes,
 shows the progress, and writes ``results.csv`` (and the plots) at the end, also when cases
 were lost or the run was interrupted: a later ``--resume`` runs just the missing ones.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ Layout of ``--out DIR``::
 
 The values of a row depend only on its case, so ``results.csv`` is the same whatever ran
 it and in what order; ``--resume`` reads the journal and runs only the missing cases.
+
+docs/recoverability.md (Sweeps).
 """
 
 from __future__ import annotations
