@@ -205,8 +205,8 @@ def test_failed_runs_are_reported_with_logs_and_the_study_goes_on(rwbike, tmp_pa
     for entry in results['runs']:
         assert entry['status'] == 'failed' and entry['bag'] is None
         assert 'did not finish the run within 0.5 s' in entry['error']
-        assert '--- plant (exit code' in entry['error']  # the tail of its log
-        assert '--- record (exit code' in entry['error']
+        assert re.search(r'--- plant \(pid \d+, exit code', entry['error'])  # its log's tail
+        assert re.search(r'--- record \(pid \d+, exit code', entry['error'])
         _assert_gone(entry['pids'])
 
 

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from rwbike_bringup import arguments
 from rwbike_bringup.bench import bags, core, ros, sweep
 from rwbike_bringup.bench.framework import BenchError, BenchSection
 from rwbike_bringup.output import print_json
@@ -33,16 +34,6 @@ SECTIONS: list[BenchSection] = [
     BenchSection('sweep', 'the robustness sweep on 1 and 2 local workers and a 2-worker '
                  'Dask cluster: speed-up, identical results.csv', sweep.sweep_section),
 ]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
-    return value
 
 
 def _duration(text: str) -> float:
@@ -64,17 +55,6 @@ def _names(text: str) -> list[str]:
     return names
 
 
-def _tilt(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or not -90.0 < value < 90.0:
-        raise argparse.ArgumentTypeError(
-            f'must be a finite angle in degrees strictly between -90 and 90, got {text!r}')
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Options of ``python -m rwbike_bringup.bench``."""
     parser = argparse.ArgumentParser(
@@ -89,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--quick', action='store_true',
                         help='a fast smoke run: fewer ticks, one strategy per ROS mode, short '
                              'runs, fewer recorder rates (figures are rougher)')
-    parser.add_argument('--ticks', type=_positive_int, default=None,
+    parser.add_argument('--ticks', type=arguments.positive_int, default=None,
                         help=f'control ticks per strategy in the core section (default: '
                              f'{core.DEFAULT_TICKS}, {core.QUICK_TICKS} with --quick)')
     parser.add_argument('--lockstep-duration-s', type=_duration, default=None,
@@ -98,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--realtime-duration-s', type=_duration, default=None,
                         help='seconds of each realtime run in the ros section '
                              '(default: 8, 3 with --quick)')
-    parser.add_argument('--tilt-deg', type=_tilt, default=3.0,
+    parser.add_argument('--tilt-deg', type=arguments.tilt_deg, default=3.0,
                         help='initial tilt of the core closed loop, deg (default: %(default)s)')
     parser.add_argument('--strategy', action='append', choices=STRATEGIES, default=None,
                         help='only this strategy in the core section (repeatable)')
@@ -107,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='only this MPC solver in the core section (repeatable; '
                              f'NMPC: {", ".join(NMPC_SOLVERS)}; LMPC: '
                              f'{", ".join(SOLVERS["lmpc"])})')
-    parser.add_argument('--horizon', action='append', type=_positive_int, default=None,
+    parser.add_argument('--horizon', action='append', type=arguments.positive_int, default=None,
                         help='only this MPC horizon N in the core section (repeatable; '
                              f'default: {", ".join(map(str, core.HORIZONS))})')
     parser.add_argument('--json', action='store_true', help='print strict JSON')

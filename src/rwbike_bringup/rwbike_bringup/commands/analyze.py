@@ -11,9 +11,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from rwbike_bringup import plots
+from rwbike_bringup import arguments, plots
 from rwbike_bringup.analysis import SOURCES, analyze_bag
-from rwbike_bringup.commands import _args
 from rwbike_bringup.output import print_json
 from rwbike_control.criteria import DEFAULT_WINDOW_S
 from rwbike_control.strategies.base import PAPER_VOLTAGE_LIMIT_V
@@ -61,9 +60,9 @@ def add_analysis_options(parser) -> None:
     parser.add_argument('--source', choices=SOURCES, default='auto',
                         help='tilt from state/true, state/estimate, or auto: the truth if '
                              'recorded (default: %(default)s)')
-    parser.add_argument('--window', type=_args.positive_float, default=DEFAULT_WINDOW_S,
+    parser.add_argument('--window', type=arguments.positive_float, default=DEFAULT_WINDOW_S,
                         metavar='S', help='MAE window, s (default: %(default)s)')
-    parser.add_argument('--voltage-limit', type=_args.positive_float,
+    parser.add_argument('--voltage-limit', type=arguments.positive_float,
                         default=PAPER_VOLTAGE_LIMIT_V, metavar='V',
                         help='voltage limit for the time-at-limit figure (default: '
                              '%(default)s)')
@@ -71,7 +70,7 @@ def add_analysis_options(parser) -> None:
                         help='robot namespace, when the bag holds several robots')
     parser.add_argument('--plot', metavar='DIR', default=None,
                         help='write PNG figures (tilt, wheel speed, voltage) into DIR')
-    _args.add_json(parser)
+    arguments.add_json(parser)
 
 
 def register(subparsers) -> None:

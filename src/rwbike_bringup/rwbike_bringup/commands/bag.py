@@ -9,7 +9,7 @@ The bags themselves: docs/nodes.md and docs/reproduction.md.
 
 from __future__ import annotations
 
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments
 from rwbike_bringup.output import format_table, print_json
 from rwbike_msgs_py import bag, bag_recover
 
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
         description='Check a bag (metadata.yaml, MCAP summary, counts, message definitions) '
                     'and print its topics, types, message counts, QoS and time span.')
     info.add_argument('bag', metavar='BAG', help='bag directory (or .mcap file)')
-    _args.add_json(info)
+    arguments.add_json(info)
     info.set_defaults(func=run_info)
     recover = actions.add_parser(
         'recover', help='rebuild a bag whose recording was killed before it closed',
@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     recover.add_argument('-o', '--output', metavar='DIR', default=None,
                          help='write the recovered bag to this new directory instead of in '
                               'place')
-    _args.add_json(recover)
+    arguments.add_json(recover)
     recover.set_defaults(func=run_recover)
 
 

@@ -19,8 +19,7 @@ import signal
 import sys
 from pathlib import Path
 
-from rwbike_bringup import reproduction
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, reproduction
 from rwbike_bringup.study import results, runner, spec
 from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES
@@ -45,33 +44,13 @@ def _choices(allowed):
 
 
 def _tilts(text: str) -> tuple[float, ...]:
-    values = tuple(_args.tilt_deg(v.strip()) for v in text.split(',') if v.strip())
+    values = tuple(arguments.tilt_deg(v.strip()) for v in text.split(',') if v.strip())
     if not values:
         raise argparse.ArgumentTypeError(f'must be a comma-separated list of tilts (deg), '
                                          f'got {text!r}')
     if len(set(values)) != len(values):
         raise argparse.ArgumentTypeError(f'lists a tilt twice: {text!r}')
     return values
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 0, got {text!r}')
-    return value
 
 
 def _domain_default() -> int:
@@ -167,22 +146,22 @@ def register(subparsers) -> None:
                         default=spec.SENSINGS, metavar='S,...',
                         help='ideal (the true state, the paper\'s assumption) and/or imu '
                              '(IMU + filter + encoder) (default: ideal,imu)')
-    parser.add_argument('--duration', type=_args.positive_float,
+    parser.add_argument('--duration', type=arguments.positive_float,
                         default=spec.DEFAULT_DURATION_S, metavar='S',
                         help='simulated seconds per run (default: %(default)s)')
-    parser.add_argument('--jobs', type=_jobs, default=2, metavar='N',
+    parser.add_argument('--jobs', type=arguments.positive_int, default=2, metavar='N',
                         help='runs at a time, each in its own ROS domain (default: '
                              '%(default)s)')
-    parser.add_argument('--domain-id', type=_non_negative_int, default=_domain_default(),
+    parser.add_argument('--domain-id', type=arguments.nonnegative_int, default=_domain_default(),
                         metavar='N', help='first ROS domain id; the runs use N..N+jobs-1 '
                                           '(default: $ROS_DOMAIN_ID, else 60)')
     parser.add_argument('--topics', action=_Given, choices=sorted(spec.TOPIC_SETS),
                         default='full', help='what to record: every stream of the contract, '
                                              'or only what the analysis reads (default: '
                                              '%(default)s)')
-    parser.add_argument('--retries', type=_non_negative_int, default=2, metavar='N',
+    parser.add_argument('--retries', type=arguments.nonnegative_int, default=2, metavar='N',
                         help='run a failed run again up to N times (default: %(default)s)')
-    parser.add_argument('--run-timeout', type=_args.positive_float,
+    parser.add_argument('--run-timeout', type=arguments.positive_float,
                         default=spec.DEFAULT_RUN_TIMEOUT_S, metavar='S',
                         help='wall-clock limit of one run, s (default: %(default)s)')
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')

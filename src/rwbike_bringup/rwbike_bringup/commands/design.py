@@ -11,8 +11,7 @@ docs/reproduction.md (The LQR gain).
 
 from __future__ import annotations
 
-from rwbike_bringup import design
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, design
 from rwbike_bringup.output import format_matrix, format_table, print_json
 from rwbike_control.strategies.base import PAPER_DT_S, PAPER_Q_DIAG, PAPER_R
 from rwbike_plant import model
@@ -57,18 +56,18 @@ def register(subparsers) -> None:
         description='Design the LQR of Section 4.1. The default is the paper\'s discrete '
                     'design (DARE, Euler eq. (18), dt = 0.01 s), which gives its printed K.')
     parser.add_argument('controller', choices=('lqr',), help='what to design')
-    _args.add_preset(parser)
+    arguments.add_preset(parser)
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument('--continuous', action='store_true',
                         help='continuous-time design (CARE) instead of the discrete one')
-    timing.add_argument('--dt', type=_args.positive_float, default=PAPER_DT_S,
+    timing.add_argument('--dt', type=arguments.positive_float, default=PAPER_DT_S,
                         help='sampling time of the discrete design, s (default: %(default)s)')
     parser.add_argument('--discretisation', choices=model.DISCRETISATIONS, default='euler',
                         help='discretisation of the discrete design: "euler" is eq. (18), '
                              '"zoh" the exact zero-order hold (default: %(default)s)')
-    parser.add_argument('--q', type=_args.q_diag, default=PAPER_Q_DIAG, metavar='Q1,Q2,Q3,Q4',
+    parser.add_argument('--q', type=arguments.q_diag, default=PAPER_Q_DIAG, metavar='Q1,Q2,Q3,Q4',
                         help='diagonal of Q (default: 1000,0,0.001,0)')
-    parser.add_argument('--r', type=_args.positive_float, default=PAPER_R,
+    parser.add_argument('--r', type=arguments.positive_float, default=PAPER_R,
                         help='input weight R (default: %(default)s)')
-    _args.add_json(parser)
+    arguments.add_json(parser)
     parser.set_defaults(func=run)

@@ -9,8 +9,7 @@ docs/reproduction.md (Eq. (12) and the eigenvalues).
 
 from __future__ import annotations
 
-from rwbike_bringup import design
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, design
 from rwbike_bringup.output import format_matrix, print_json
 
 
@@ -40,6 +39,6 @@ def register(subparsers) -> None:
         'model', help='linear model (eq. 11/12), eigenvalues, controllability',
         description='The linear model of eq. (11) for a parameter preset: A, B, the open-loop '
                     'eigenvalues, the controllability rank and the lumped constants a, b.')
-    _args.add_preset(parser)
-    _args.add_json(parser)
+    arguments.add_preset(parser)
+    arguments.add_json(parser)
     parser.set_defaults(func=run)

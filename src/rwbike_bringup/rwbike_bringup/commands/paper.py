@@ -13,8 +13,7 @@ from __future__ import annotations
 import math
 import sys
 
-from rwbike_bringup import reproduction
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, reproduction
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control.strategies import STRATEGIES
 from rwbike_control.strategies.solvers import (
@@ -115,10 +114,10 @@ def run(args) -> int:
 
 def add_arguments(parser) -> None:
     """The options of ``rwbike paper`` (shared with ``rwbike demo``)."""
-    _args.add_preset(parser)
+    arguments.add_preset(parser)
     parser.add_argument('--strategy', action='append', choices=STRATEGIES, default=None,
                         help='only this strategy (repeatable; default: all three)')
-    parser.add_argument('--horizon', type=_args.horizon, default=None,
+    parser.add_argument('--horizon', type=arguments.horizon, default=None,
                         help='MPC prediction horizon N (default: the paper\'s 5)')
     parser.add_argument('--nmpc-solver', choices=NMPC_SOLVERS, default=None,
                         help=f'{NMPC_SOLVER_HELP} (default: {DEFAULT_NMPC_SOLVER})')
@@ -126,7 +125,7 @@ def add_arguments(parser) -> None:
                         help=f'{LMPC_SOLVER_HELP} (default: {DEFAULT_LMPC_SOLVER})')
     parser.add_argument('--plant-preset', choices=sorted(PRESETS), default=None,
                         help='preset of the simulated plant (default: the same as --preset)')
-    parser.add_argument('--mae-window-s', type=_args.positive_float,
+    parser.add_argument('--mae-window-s', type=arguments.positive_float,
                         default=reproduction.MAE_WINDOW_S,
                         help='window of the MAE from the start, s; the paper states none '
                              '(default: %(default)s, the span of its figures)')
@@ -135,7 +134,7 @@ def add_arguments(parser) -> None:
     parser.add_argument('--discretisation', choices=DISCRETISATIONS, default='euler',
                         help='discretisation of the LQR/LMPC design models (default: '
                              '%(default)s, eq. (18))')
-    _args.add_json(parser)
+    arguments.add_json(parser)
 
 
 def register(subparsers) -> None:

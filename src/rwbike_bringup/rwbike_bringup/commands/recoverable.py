@@ -19,8 +19,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from rwbike_bringup import recover_ros, recoverability, recoverability_plots
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, recover_ros, recoverability, recoverability_plots
 from rwbike_bringup.commands.sweep import add_executor_options
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
@@ -162,8 +161,8 @@ def register(subparsers) -> None:
                     '(ideal and IMU sensing), the cost of input delay; with --plot also the '
                     'regions of attraction and the design view, with --ros-loop the ROS '
                     'loop in lockstep (docs/recoverability.md).')
-    _args.add_preset(parser)
-    parser.add_argument('--voltage-limit', type=_args.positive_float, default=12.0,
+    arguments.add_preset(parser)
+    parser.add_argument('--voltage-limit', type=arguments.positive_float, default=12.0,
                         help='supply voltage: |V| <= this (V, default: %(default)s)')
     parser.add_argument('--set', type=_override, action='append', metavar='NAME=VALUE',
                         help='change a model parameter, e.g. --set gear_ratio=30 '
@@ -184,5 +183,5 @@ def register(subparsers) -> None:
     add_executor_options(parser, 1, 'bisections')
     parser.add_argument('--quick', action='store_true',
                         help='coarser bisections (1e-3 deg) and fewer region rows')
-    _args.add_json(parser)
+    arguments.add_json(parser)
     parser.set_defaults(func=run)

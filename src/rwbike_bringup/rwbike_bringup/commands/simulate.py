@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from rwbike_bringup import simulation
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, simulation
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control import sensed_loop
@@ -32,7 +31,7 @@ MAX_DURATION_S = 600.0
 
 
 def _duration(text: str) -> float:
-    value = _args.positive_float(text)
+    value = arguments.positive_float(text)
     if value > MAX_DURATION_S:
         raise argparse.ArgumentTypeError(
             f'must be at most {MAX_DURATION_S:g} s, got {text!r}')
@@ -130,12 +129,12 @@ def register(subparsers) -> None:
                     'criteria (MAE, maximum overshoot, settling time) and the largest |V|.')
     parser.add_argument('--strategy', choices=STRATEGIES, default='lqr',
                         help='control strategy (default: %(default)s)')
-    parser.add_argument('--tilt-deg', type=_args.tilt_deg, default=1.0,
+    parser.add_argument('--tilt-deg', type=arguments.tilt_deg, default=1.0,
                         help='initial tilt, degrees (default: %(default)s)')
     parser.add_argument('--duration', type=_duration, default=3.0,
                         help='length of the run, s (default: %(default)s)')
-    _args.add_preset(parser)
-    parser.add_argument('--horizon', type=_args.horizon, default=PAPER_HORIZON,
+    arguments.add_preset(parser)
+    parser.add_argument('--horizon', type=arguments.horizon, default=PAPER_HORIZON,
                         help='MPC prediction horizon N (default: %(default)s)')
     parser.add_argument('--solver', choices=sorted(set(LMPC_SOLVERS) | set(NMPC_SOLVERS)),
                         default=None,
@@ -146,10 +145,10 @@ def register(subparsers) -> None:
                              'by the simulated IMU and the encoder (default: %(default)s)')
     parser.add_argument('--estimator', choices=ESTIMATORS, default=None,
                         action=_ImuOption, help='tilt estimator (imu sensing; default: kalman)')
-    parser.add_argument('--seed', type=_args.seed, default=None, action=_ImuOption,
+    parser.add_argument('--seed', type=arguments.seed, default=None, action=_ImuOption,
                         help='seed of the sensor noise (imu sensing; default: 0, the plant '
                              'node\'s)')
-    parser.add_argument('--hold', type=_args.nonnegative_float, default=None,
+    parser.add_argument('--hold', type=arguments.nonnegative_float, default=None,
                         action=_ImuOption, metavar='S',
                         help='seconds the bike is held still before release (imu sensing; '
                              f'default: {sensed_loop.DEFAULT_HOLD_S:g})')
@@ -157,5 +156,5 @@ def register(subparsers) -> None:
                         help='write the trajectory (1 ms samples) to FILE')
     parser.add_argument('--force', action='store_true',
                         help='overwrite the --csv file if it exists')
-    _args.add_json(parser)
+    arguments.add_json(parser)
     parser.set_defaults(func=run, imu_options=set())

@@ -1,4 +1,4 @@
-"""Argument types and options shared by the offline subcommands (model, design, simulate).
+"""Argument types and options shared by the ``rwbike`` subcommands and the bench.
 
 The types turn bad numbers into :class:`argparse.ArgumentTypeError`, which argparse reports
 as ``rwbike <cmd>: error: argument --x: <message>`` with exit code 2 (no traceback).
@@ -66,15 +66,29 @@ def tilt_deg(text: str) -> float:
     return value
 
 
-def horizon(text: str) -> int:
-    """A prediction horizon N, an integer >= 1."""
+def _integer_from(text: str, lowest: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
+        value = lowest - 1
+    if value < lowest:
+        raise argparse.ArgumentTypeError(f'must be an integer >= {lowest}, got {text!r}')
     return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (a count, a number of jobs)."""
+    return _integer_from(text, 1)
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 (a number of retries, a domain id)."""
+    return _integer_from(text, 0)
+
+
+def horizon(text: str) -> int:
+    """A prediction horizon N, an integer >= 1."""
+    return positive_int(text)
 
 
 def q_diag(text: str) -> tuple[float, float, float, float]:
