@@ -4,8 +4,10 @@ Each bag holds the true state (``state/true``, 100 Hz) and the commands of a run
 ROS loop. The IMU the robot would have carried is rebuilt from them — the specific force at
 the mount height with the tilt acceleration of the model under the recorded command, the
 plant node's noise and gyro bias — and fed to the estimators; their tilt is compared with
-the bag's truth. The bags start at release, with no held period: the Kalman filter has to
-learn the bias on the moving bike.
+the bag's truth. The bags begin with the held bike (the plant holds it at its initial state
+until the controller is ready) and the run starts at the release the plant's diagnostics
+report: the estimators are fed from the release on, so the Kalman filter has to learn the
+bias on the moving bike (the held samples would give it a bike at rest to calibrate on).
 """
 
 import math
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rwbike_bringup.commands.analyze import contract_run_topics
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
 from rwbike_imu.kalman import KalmanConfig, TiltKalmanFilter
 from rwbike_msgs_py import bag, contract
@@ -21,17 +24,13 @@ from rwbike_plant import model, sensors
 
 REFERENCE = Path(__file__).resolve().parent.parent / 'bags' / 'reference'
 BAGS = sorted(p.name for p in REFERENCE.glob('*-ideal-*deg'))
-TOPICS = bag.RunTopics(
-    true_state=contract.TRUE_STATE_TOPIC, estimate=contract.ESTIMATE_TOPIC,
-    wheel=contract.WHEEL_TOPIC, voltage=contract.VOLTAGE_TOPIC,
-    diagnostics=contract.DIAGNOSTICS_TOPIC, clock=contract.CLOCK_TOPIC,
-    tilt_joint=contract.TILT_JOINT, wheel_joint=contract.WHEEL_JOINT,
-    diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT)
+TOPICS = contract_run_topics()
 TRUTH_RATE_HZ = 100.0
 
 
 def true_run(name: str):
-    """The bag's true states ``(stamp_ns, x)`` and its commands ``(t_s, V)`` on one axis."""
+    """The bag's true states ``(stamp_ns, x)`` from the release on and its commands
+    ``(t_s, V)`` on one axis (seconds since the release)."""
     path = REFERENCE / name
     stamps, states = [], []
     for m in bag.read_messages(path, ['/' + contract.TRUE_STATE_TOPIC], decode=True):
@@ -41,8 +40,16 @@ def true_run(name: str):
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         states.append([msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]])
     series = bag.run_series(path, TOPICS, source='true')
-    assert series.t0_ns == stamps[0]
-    return np.array(stamps), np.array(states), series.t_voltage_s, series.voltage_v
+    stamps, states = np.array(stamps), np.array(states)
+    assert series.t0_source == 'release', f'{name}: no release in the plant\'s diagnostics'
+    assert stamps[0] == series.first_ns < series.t0_ns, (
+        f'{name}: first sample at {stamps[0]} ns, release at {series.t0_ns} ns')
+    held = stamps < series.t0_ns
+    # Held: the bike at rest at its initial state, up to a sample at the release itself.
+    assert np.all(states[held] == states[0]) and np.all(states[0, [1, 3]] == 0.0), (
+        f'{name}: the held samples are not a bike at rest: {states[held][:3]} ...')
+    assert series.t0_ns in stamps, f'{name}: no sample at the release ({series.t0_ns} ns)'
+    return stamps[~held], states[~held], series.t_voltage_s, series.voltage_v
 
 
 def held_command(t_s: float, t_voltage, voltage) -> float:
@@ -61,7 +68,7 @@ def test_the_rebuilt_tilt_acceleration_is_the_bags_own(name):
     # The model under the recorded command gives the change of the recorded tilt rate: the
     # command timing is right, so the rebuilt accelerometer is the robot's.
     stamps, x, t_v, v = true_run(name)
-    t = (stamps - stamps[0]) * 1e-9
+    t = (stamps - stamps[0]) * 1e-9   # since the release
     params = model.preset('paper')
     predicted = [model.dynamics(params, 0.5 * (x[k] + x[k + 1]),
                                 held_command(t[k + 1], t_v, v))[1] for k in range(len(t) - 1)]
@@ -72,7 +79,7 @@ def test_the_rebuilt_tilt_acceleration_is_the_bags_own(name):
 @pytest.mark.parametrize('name', BAGS)
 def test_the_kalman_filter_follows_the_true_tilt_of_a_recorded_run(name):
     stamps, x, t_v, v = true_run(name)
-    t = (stamps - stamps[0]) * 1e-9
+    t = (stamps - stamps[0]) * 1e-9   # since the release
     params = model.preset('paper')
     imu = sensors.ImuModel(sensors.DEFAULT_IMU_HEIGHT_M, params.gravity_m_s2,
                            sensors.DEFAULT_GYRO_BIAS_RAD_S, sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,
