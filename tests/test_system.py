@@ -406,8 +406,10 @@ def test_lockstep_with_another_solver_equals_its_offline_simulation(tmp_path, ro
     assert diag[f'{strategy}_solver'] == solver and diag.get('fallback_ticks', '0') == '0', diag
     offline = closed_loop.simulate(make_strategy(strategy, StrategyConfig(), solver=solver),
                                    closed_loop.initial_state(3.0), duration)
-    samples = np.rint((run.t_s - run.t_s[0]) / 0.001).astype(int)
-    np.testing.assert_allclose(run.truth, offline.x[samples], rtol=0, atol=1e-6)
+    # From t_0 on (the held samples before it are the initial state, checked by run_lockstep):
+    # the offline loop's physics steps (1 ms) at the run's 100 Hz samples.
+    samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
+    np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
 
 
 # --- switching while the loop runs --------------------------------------------------------------
