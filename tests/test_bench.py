@@ -41,7 +41,11 @@ def run_bench(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess
 def test_quick_json_output_has_every_figure(section):
     done = run_bench('--only', section, '--quick', '--json')
     assert done.returncode == 0, done.stderr[-3000:]
-    out = json.loads(done.stdout)
+    try:
+        out = json.loads(done.stdout)
+    except json.JSONDecodeError as exc:   # say what else reached stdout
+        pytest.fail(f'--json printed more than JSON ({exc}): stdout {done.stdout[:2000]!r} '
+                    f'stderr {done.stderr[-2000:]!r}')
     assert {'python', 'numpy', 'platform'} <= set(out['machine'])
     tables = out['sections']
     assert len(tables) == len(FIGURES[section])
