@@ -15,8 +15,8 @@ those of ``rwbike_plant.sensors``: with the IMU frame rolled by θ about x, a re
 accelerometer reads ``(0, g sin θ, g cos θ)``.
 
 - **Adaptive weight** ``w``: the accelerometer is trusted fully while its magnitude is
-  within 10 % of g, not at all beyond 20 %, linearly in between (off with
-  ``adaptive_gain=False``: ``w = 1``).
+  within ``adaptive_full_trust_g`` (10 %) of g, not at all beyond ``adaptive_no_trust_g``
+  (20 %), linearly in between (off with ``adaptive_gain=False``: ``w = 1``).
 - **Start-up calibration** over ``calibration_duration_s`` of samples (by their stamps),
   meant for a robot held still (the simulated plant holds the bike until the controller is
   ready, as a hand would). The filter runs normally meanwhile, but its estimates are flagged
@@ -53,6 +53,9 @@ accelerometer reads ``(0, g sin θ, g cos θ)``.
   accelerometer reading) is refused like any other, with the state untouched: the reset
   comes with the first usable one. A smaller step back is an out-of-order sample and
   refused.
+- **Taking over** from another estimator at run time (:meth:`ComplementaryFilter.take_over`,
+  :mod:`rwbike_imu.estimators`): the tilt, the x bias and the last stamp carry on; a valid
+  estimate stays valid (calibration ``handed_over``), else a calibration window starts.
 """
 
 from __future__ import annotations
@@ -64,26 +67,23 @@ from typing import NoReturn
 
 import numpy as np
 
-#: The adaptive weight is 1 below this fraction of g of magnitude error, 0 above the next.
-ADAPTIVE_FULL_TRUST = 0.1
-ADAPTIVE_NO_TRUST = 0.2
-#: Initialising needs an accelerometer magnitude within this fraction of g.
-INIT_ACCEL_TOLERANCE = 0.5
+from rwbike_imu.estimate import (
+    ADAPTIVE_FULL_TRUST,
+    ADAPTIVE_NO_TRUST,
+    INIT_ACCEL_TOLERANCE,
+    REJECT_REASONS,
+    Estimate,
+    Handover,
+    RejectedSampleError,
+    adaptive_weight,
+    check_adaptive_thresholds,
+    wrap_angle,
+)
+
 #: Smoothing of the gyro for the rest test (s).
 REST_SMOOTHING_S = 0.1
 #: A calibration window with fewer samples is refused (its statistics mean nothing).
 MIN_CALIBRATION_SAMPLES = 10
-
-#: Reasons a sample can be rejected (keys of :attr:`ComplementaryFilter.rejected`).
-REJECT_REASONS = ('non_finite', 'out_of_range', 'stamp_not_increasing', 'accel_unusable')
-
-
-class RejectedSampleError(ValueError):
-    """A sample the filter refused; ``reason`` is one of :data:`REJECT_REASONS`."""
-
-    def __init__(self, reason: str, message: str):
-        super().__init__(message)
-        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,9 @@ class FilterConfig:
         τ > 0: crossover time constant between gyro and accelerometer (s).
     adaptive_gain : bool
         Lower the accelerometer's weight when ``|a|`` departs from g.
+    adaptive_full_trust_g, adaptive_no_trust_g : float
+        ``| |a| − g |`` (in g) up to which the weight is 1 and from which it is 0;
+        ``0 ≤ full < no ≤ 1``.
     gravity_m_s2 : float
         g (m/s²), > 0.
     calibration_duration_s : float
@@ -128,6 +131,8 @@ class FilterConfig:
 
     time_constant_s: float = 1.0
     adaptive_gain: bool = True
+    adaptive_full_trust_g: float = ADAPTIVE_FULL_TRUST
+    adaptive_no_trust_g: float = ADAPTIVE_NO_TRUST
     gravity_m_s2: float = 9.81
     calibration_duration_s: float = 1.0
     initial_gyro_bias_rad_s: float = 0.0
@@ -159,6 +164,7 @@ class FilterConfig:
         if not _is_number(v) or not math.isfinite(v) or abs(v) > self.max_gyro_rad_s:
             raise ValueError(f'initial_gyro_bias_rad_s must be finite and within '
                              f'±{self.max_gyro_rad_s:g} rad/s, got {v!r}')
+        check_adaptive_thresholds(self.adaptive_full_trust_g, self.adaptive_no_trust_g)
 
     def replace(self, **changes) -> FilterConfig:
         """A copy with some fields changed (validated; unknown names refused)."""
@@ -169,27 +175,17 @@ class FilterConfig:
         return dataclasses.replace(self, **changes)
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """The filter's output for one accepted sample."""
-
-    stamp_ns: int
-    roll: float          #: tilt θ (rad), in (−π, π]
-    roll_rate: float     #: bias-corrected gyro x (rad/s)
-    calibrated: bool     #: False while the start-up calibration runs: not yet valid
-    accel_weight: float  #: the adaptive weight w used for this update (0..1)
-
-
 @dataclass
 class Calibration:
     """Progress of the start-up calibration.
 
     ``state`` is 'pending' (no sample yet), 'running' (a window is being collected; after a
-    refusal the next one), 'done' or 'skipped' (``calibration_duration_s = 0``). The
+    refusal the next one), 'done', 'skipped' (``calibration_duration_s = 0``) or
+    'handed_over' (a valid estimate taken over from another estimator). The
     statistics are those of the last window that ended.
     """
 
-    state: str = 'pending'
+    state: str = 'pending'   # or 'handed_over': valid, from the estimator it replaced
     samples: int = 0                 #: samples in the current (or the accepted) window
     windows: int = 0                 #: windows started
     refusals: int = 0                #: windows refused because the robot moved
@@ -203,34 +199,6 @@ def accel_roll(accel) -> float:
     """Roll seen by the accelerometer, ``atan2(a_y, a_z)`` (rad)."""
     return math.atan2(float(accel[1]), float(accel[2]))
 
-
-def adaptive_weight(accel_norm: float, gravity_m_s2: float,
-                    full_trust: float = ADAPTIVE_FULL_TRUST,
-                    no_trust: float = ADAPTIVE_NO_TRUST) -> float:
-    """Weight of the accelerometer for a reading of magnitude ``accel_norm``, in [0, 1].
-
-    Parameters
-    ----------
-    accel_norm : float
-        ``|a|`` (m/s²).
-    gravity_m_s2 : float
-        g (m/s²), > 0.
-    full_trust, no_trust : float, optional
-        ``| |a| − g |`` as a fraction of g up to which the weight is 1, and from which it is
-        0 (linear in between); ``0 ≤ full_trust < no_trust``. Defaults 0.1 and 0.2.
-    """
-    err = abs(accel_norm - gravity_m_s2) / gravity_m_s2
-    if err <= full_trust:
-        return 1.0
-    if err >= no_trust:
-        return 0.0
-    return (no_trust - err) / (no_trust - full_trust)
-
-
-def wrap_angle(angle: float) -> float:
-    """``angle`` wrapped to (−π, π]."""
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 class ComplementaryFilter:
@@ -259,6 +227,8 @@ class ComplementaryFilter:
         self._t_ns: int | None = None
         self._rest_ema = np.zeros(3)
         self._rest_time_s = 0.0
+        self._weight = 1.0
+        self._last_gyro_x: float | None = None
         self.calibration = Calibration()
         self._cal_start_ns: int | None = None
         self._cal_sums: dict[str, np.ndarray | float] = {}
@@ -305,6 +275,16 @@ class ComplementaryFilter:
         return self._bias.copy()
 
     @property
+    def gyro_bias_rad_s(self) -> float:
+        """Current gyro x bias estimate (rad/s)."""
+        return float(self._bias[0])
+
+    @property
+    def accel_weight(self) -> float:
+        """The adaptive weight of the latest update (0..1)."""
+        return self._weight
+
+    @property
     def at_rest(self) -> bool:
         """True while the rest test has held for ``rest_duration_s``."""
         return self._rest_time_s >= self._config.rest_duration_s and self._rest_time_s > 0
@@ -312,7 +292,29 @@ class ComplementaryFilter:
     @property
     def calibrated(self) -> bool:
         """True once the start-up calibration is over (done or skipped): estimates valid."""
-        return self.calibration.state in ('done', 'skipped')
+        return self.calibration.state in ('done', 'skipped', 'handed_over')
+
+    def handover(self) -> Handover:
+        """The state another estimator takes over (:meth:`take_over`)."""
+        return Handover(self._t_ns, self._roll, float(self._bias[0]), self._last_gyro_x,
+                        self.calibrated)
+
+    def take_over(self, state: Handover) -> None:
+        """Go on from another estimator's state: tilt, x bias and last stamp (counts kept).
+
+        A valid estimate stays valid (calibration ``handed_over``); otherwise a calibration
+        window starts with the next sample (or ``skipped`` without calibration).
+        """
+        self._start()
+        if state.stamp_ns is None or state.roll is None:
+            return
+        self._roll, self._t_ns = wrap_angle(state.roll), int(state.stamp_ns)
+        self._bias[0], self._last_gyro_x = state.gyro_bias_rad_s, state.gyro_x_rad_s
+        if state.calibrated:
+            self.calibration.state = 'handed_over'
+        else:
+            self.calibration.state = ('skipped' if self._config.calibration_duration_s == 0
+                                      else 'running')
 
     # --- the update ------------------------------------------------------------------------
 
@@ -372,12 +374,13 @@ class ComplementaryFilter:
             return self._initialise(t, a, w, norm)
 
         dt = (t - self._t_ns) * 1e-9
-        weight = adaptive_weight(norm, cfg.gravity_m_s2) if cfg.adaptive_gain else 1.0
+        weight = self._weight = self._weight_of(norm)
         rate = w[0] - self._bias[0]
         pred = self._roll + rate * dt
         k = dt / (cfg.time_constant_s + dt) * weight
         self._roll = wrap_angle(pred + k * wrap_angle(accel_roll(a) - pred))
         self._t_ns = t
+        self._last_gyro_x = float(w[0])
         self.accepted += 1
         self._calibrate(t, a, w, norm)
         self._track_bias(dt, a, w, norm)
@@ -387,6 +390,7 @@ class ComplementaryFilter:
         cfg = self._config
         self._roll = wrap_angle(accel_roll(a))  # atan2 gives -π for (-0, -z)
         self._t_ns = t
+        self._last_gyro_x = float(w[0])
         self.accepted += 1
         self._rest_ema[:] = 0.0
         self._rest_time_s = 0.0
@@ -397,8 +401,15 @@ class ComplementaryFilter:
                 self.calibration.state = 'running'
                 self._cal_start_ns = None
                 self._calibrate(t, a, w, norm)
-        weight = adaptive_weight(norm, cfg.gravity_m_s2) if cfg.adaptive_gain else 1.0
+        weight = self._weight = self._weight_of(norm)
         return Estimate(t, self._roll, float(w[0] - self._bias[0]), self.calibrated, weight)
+
+    def _weight_of(self, norm: float) -> float:
+        cfg = self._config
+        if not cfg.adaptive_gain:
+            return 1.0
+        return adaptive_weight(norm, cfg.gravity_m_s2, cfg.adaptive_full_trust_g,
+                               cfg.adaptive_no_trust_g)
 
     def _calibrate(self, t: int, a: np.ndarray, w: np.ndarray, norm: float) -> None:
         if self.calibration.state != 'running':

@@ -44,7 +44,8 @@ Bad samples are refused and counted as by the complementary filter
 (:class:`rwbike_imu.samples.SampleGate`); a gap longer than ``max_gap_s`` re-initialises the
 tilt from the accelerometer (the bias and its variance are kept); a restart of time resets
 the filter. The estimate is ``calibrated`` once the bias's standard deviation is below
-``calibrated_bias_std_rad_s``.
+``calibrated_bias_std_rad_s``. Switched to at run time (:mod:`rwbike_imu.estimators`), the
+filter goes on from the other estimator's tilt, bias and stamp (:meth:`TiltKalmanFilter.take_over`).
 """
 
 from __future__ import annotations
@@ -55,12 +56,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rwbike_imu.complementary import (
+from rwbike_imu.estimate import (
     ADAPTIVE_FULL_TRUST,
     ADAPTIVE_NO_TRUST,
     INIT_ACCEL_TOLERANCE,
     Estimate,
+    Handover,
     adaptive_weight,
+    check_adaptive_thresholds,
     wrap_angle,
 )
 from rwbike_imu.samples import SampleGate
@@ -175,10 +178,7 @@ class KalmanConfig:
         if not isinstance(self.adaptive_gain, bool):
             raise ValueError(f'adaptive_gain must be true or false, got '
                              f'{self.adaptive_gain!r}')
-        full, none = self.adaptive_full_trust_g, self.adaptive_no_trust_g
-        if not (_number(full) and _number(none) and 0 <= full < none <= 1):
-            raise ValueError(f'adaptive thresholds must satisfy 0 <= adaptive_full_trust_g < '
-                             f'adaptive_no_trust_g <= 1 (in g), got {full!r} and {none!r}')
+        check_adaptive_thresholds(self.adaptive_full_trust_g, self.adaptive_no_trust_g)
 
     def replace(self, **changes) -> KalmanConfig:
         """A copy with some fields changed (validated; unknown names refused)."""
@@ -202,6 +202,18 @@ class KalmanConfig:
         k2 = self.bias_drift_rad_s2_rthz / n_theta
         k1 = math.sqrt(2.0 * k2 + (self.gyro_noise_rad_s_rthz / n_theta) ** 2)
         return k1, k2
+
+    def steady_covariance(self) -> np.ndarray:
+        """Covariance of ``[θ, b]`` the filter settles to with the accelerometer trusted.
+
+        The continuous-time Riccati solution for :meth:`steady_gains`:
+        ``P_θb = −N_b N_θ``, ``P_θθ = N_θ √(N_ω² + 2 N_b N_θ)``, ``P_bb = P_θθ N_b / N_θ``.
+        """
+        n_theta = self.accel_noise_m_s2_rthz / self.gravity_m_s2
+        n_b = self.bias_drift_rad_s2_rthz
+        p_tt = n_theta * math.sqrt(self.gyro_noise_rad_s_rthz ** 2 + 2.0 * n_b * n_theta)
+        p_tb = -n_b * n_theta
+        return np.array([[p_tt, p_tb], [p_tb, p_tt * n_b / n_theta]])
 
     def steady_time_constants_s(self) -> tuple[float, float]:
         """Time constants of the steady-state filter's error (s), fast then slow.
@@ -277,6 +289,30 @@ class TiltKalmanFilter:
             self._x[1] = config.initial_gyro_bias_rad_s
             self._P[0, 1] = self._P[1, 0] = 0.0
             self._P[1, 1] = config.initial_bias_std_rad_s ** 2
+
+    def handover(self) -> Handover:
+        """The state another estimator takes over (:meth:`take_over`)."""
+        return Handover(self._t_ns, self.roll, self.gyro_bias_rad_s, self._last_gyro_x,
+                        self.calibrated)
+
+    def take_over(self, state: Handover) -> None:
+        """Go on from another estimator's state: tilt, bias and last stamp (counts kept).
+
+        A valid estimate goes on with the steady-state covariance
+        (:meth:`KalmanConfig.steady_covariance`), so the next updates do not jump to the
+        accelerometer and the output stays valid; an estimate not yet valid with the initial
+        one (the bias is learnt as from a fresh start).
+        """
+        self._start()
+        if state.stamp_ns is None or state.roll is None:
+            return
+        self._x[:] = (wrap_angle(state.roll), state.gyro_bias_rad_s)
+        if state.calibrated:
+            self._P = self._config.steady_covariance()
+        self._initialised = True
+        self._t_ns = int(state.stamp_ns)
+        self._last_gyro_x = (state.gyro_x_rad_s if state.gyro_x_rad_s is not None
+                             else state.gyro_bias_rad_s)
 
     @property
     def rejected(self) -> dict:
