@@ -1,8 +1,10 @@
-"""The complementary filter node as a real process (``ros2 run rwbike_imu complementary_filter``).
+"""The IMU filter node as a real process (``ros2 run rwbike_imu complementary_filter``).
 
 A probe in the test process publishes synthetic ``imu/data_raw`` samples (stamps chosen by
 the test: the filter runs on message stamps, not on any clock) and reads ``imu/data`` and
-``/diagnostics``.
+``/diagnostics``. The tests that hold for any tilt estimator run with each (the node's
+``estimator`` parameter); those of the complementary filter's calibration and time constant
+with it.
 """
 
 import math
@@ -16,11 +18,24 @@ from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64
 
+from rwbike_imu.estimators import ESTIMATORS
 from rwbike_msgs_py import contract, convert
 
 G = 9.81
 T0_NS = 1_000_000_000
 DT_NS = 5_000_000
+#: Keys of the filter's /diagnostics for every estimator, and those of each one.
+DIAG_KEYS = {'report', 'estimator', 'accepted', 'rejected', 'rejected_wrong_frame',
+             'rejected_non_finite', 'rejected_out_of_range', 'rejected_stamp_not_increasing',
+             'rejected_accel_unusable', 'reinitialisations', 'resets',
+             'dropped_non_finite_output', 'calibrated', 'calibration', 'gyro_bias_x_rad_s',
+             'accel_weight', 'roll_rad', 'last_rejection'}
+ESTIMATOR_DIAG_KEYS = {
+    'complementary': {'gyro_bias_y_rad_s', 'gyro_bias_z_rad_s', 'calibration_samples',
+                      'calibration_windows', 'calibration_refusals', 'calibration_last_refusal',
+                      'calibration_gyro_std_rad_s', 'calibration_tilt_drift_rad_s', 'at_rest'},
+    'kalman': {'gyro_bias_std_rad_s', 'roll_std_rad'},
+}
 
 
 class RawImu:
@@ -78,11 +93,12 @@ def roll_of(msg):
     return convert.imu_roll(msg)[0]
 
 
-def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node):
+@pytest.mark.parametrize('estimator', ESTIMATORS)
+def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node, estimator):
     raw = RawImu(ros_node)
     processes.start('rwbike_imu', 'complementary_filter',
-                    params={'calibration_duration_s': 0.5, 'time_constant_s': 0.5,
-                            'diagnostics_period_s': 0.1})
+                    params={'estimator': estimator, 'calibration_duration_s': 0.5,
+                            'time_constant_s': 0.5, 'diagnostics_period_s': 0.1})
     raw.wait_for_filter()
     tilt = math.radians(3.0)
     raw.send_static(tilt, 400, bias=0.02, noise=0.03, seed=1)
@@ -93,6 +109,8 @@ def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node)
     variances = [m.orientation_covariance[0] for m in raw.out]
     assert variances[0] == 1.0 and variances[50] == 1.0  # calibrating: not yet valid
     assert variances[-1] == pytest.approx(1e-4)
+    first_valid = variances.index(1e-4)
+    assert set(variances[first_valid:]) == {1e-4}          # valid from then on
     late = raw.out[200:]
     assert np.mean([roll_of(m) for m in late]) == pytest.approx(tilt, abs=math.radians(0.1))
     rates = [convert.imu_roll(m)[1] for m in late]
@@ -102,12 +120,17 @@ def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node)
                          what='the calibration in /diagnostics')
     assert float(raw.diag['gyro_bias_x_rad_s']) == pytest.approx(0.02, abs=0.002)
     assert raw.diag['rejected'] == '0'
+    assert raw.diag['estimator'] == estimator and raw.diag['calibrated'] == 'True'
+    assert 0.0 <= float(raw.diag['accel_weight']) <= 1.0
+    keys = set(raw.diag) - {'message'}
+    assert keys == DIAG_KEYS | ESTIMATOR_DIAG_KEYS[estimator], keys
 
 
 def test_without_calibration_the_first_sample_passes_straight_through(processes, ros_node):
     raw = RawImu(ros_node)
     processes.start('rwbike_imu', 'complementary_filter',
-                    params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+                    params={'estimator': 'complementary', 'calibration_duration_s': 0.0,
+                            'diagnostics_period_s': 0.1})
     raw.wait_for_filter()
     tilt = math.radians(2.0)
     raw.send(T0_NS, [0.0, G * math.sin(tilt), G * math.cos(tilt)], [0.05, 0.0, 0.0])
@@ -118,10 +141,13 @@ def test_without_calibration_the_first_sample_passes_straight_through(processes,
     assert raw.out[0].orientation_covariance[0] == pytest.approx(1e-4)
 
 
-def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, ros_node):
+@pytest.mark.parametrize('estimator', ESTIMATORS)
+def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, ros_node,
+                                                                    estimator):
     raw = RawImu(ros_node)
     proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
+                                   'diagnostics_period_s': 0.1})
     raw.wait_for_filter()
     t = raw.send_static(0.1, 10)
     raw.send(t, [math.nan, 0.0, G], [0.0, 0.0, 0.0])                  # not finite
@@ -142,11 +168,13 @@ def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, r
     assert 'sample refused' in processes.log_text(proc)
 
 
+@pytest.mark.parametrize('estimator', ESTIMATORS)
 def test_time_going_back_resets_the_filter_and_a_replay_is_filtered_again(processes,
-                                                                          ros_node):
+                                                                          ros_node, estimator):
     raw = RawImu(ros_node)
     proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
+                                   'diagnostics_period_s': 0.1})
     raw.wait_for_filter()
     t0, n = 5 * T0_NS, 250    # 1.25 s of samples: going back to t0 is beyond stamp_reset_s
     raw.send_static(0.05, n, bias=0.01, noise=0.02, t0=t0, seed=4)
@@ -171,8 +199,8 @@ def _set(probe, client, name, value):
 def test_parameters_are_validated_and_change_the_filter_at_run_time(processes, ros_node):
     raw = RawImu(ros_node)
     processes.start('rwbike_imu', 'complementary_filter',
-                    params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1,
-                            'estimate_bias': False})
+                    params={'estimator': 'complementary', 'calibration_duration_s': 0.0,
+                            'diagnostics_period_s': 0.1, 'estimate_bias': False})
     raw.wait_for_filter()
     client = AsyncParameterClient(ros_node.node, contract.FILTER_NODE)
     assert client.wait_for_services(timeout_sec=20)
@@ -212,11 +240,13 @@ def test_parameters_are_validated_and_change_the_filter_at_run_time(processes, r
     assert roll_of(raw.out[-1]) == pytest.approx(before + k * (0.2 - before), rel=1e-9)
 
 
+@pytest.mark.parametrize('estimator', ESTIMATORS)
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
-def test_signals_end_the_filter_cleanly(processes, ros_node, sig):
+def test_signals_end_the_filter_cleanly(processes, ros_node, sig, estimator):
     raw = RawImu(ros_node)
     proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'calibration_duration_s': 0.0, 'diagnostics_period_s': 0.1})
+                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
+                                   'diagnostics_period_s': 0.1})
     raw.wait_for_filter()
     raw.send_static(0.05, 20)
     assert processes.stop(proc, sig) == 0
@@ -224,18 +254,23 @@ def test_signals_end_the_filter_cleanly(processes, ros_node, sig):
     assert 'Traceback' not in log, log
 
 
-def test_bad_start_up_parameter_ends_with_a_clear_message(processes):
-    proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'time_constant_s': -2.0})
+@pytest.mark.parametrize('given, said', [
+    ({'time_constant_s': -2.0}, 'time_constant_s refused at start-up'),
+    ({'estimator': 'ukf'}, "estimator refused at start-up: estimator: 'ukf' is not allowed; "
+                           "choose one of 'complementary', 'kalman'"),
+    ({'imu_height_m': 20.0}, 'imu_height_m refused at start-up'),
+])
+def test_bad_start_up_parameter_ends_with_a_clear_message(processes, given, said):
+    proc = processes.start('rwbike_imu', 'complementary_filter', params=given)
     assert proc.wait(timeout=20) == 2
     log = processes.log_text(proc)
-    assert 'time_constant_s refused at start-up' in log and 'Traceback' not in log, log
+    assert said in log and 'Traceback' not in log, log
 
 
 def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ros_node):
     raw = RawImu(ros_node)
     proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'calibration_duration_s': 0.5})
+                           params={'estimator': 'complementary', 'calibration_duration_s': 0.5})
     raw.wait_for_filter()
     # 0.5 s of an IMU turning steadily at 0.2 rad/s (a bike tipping over), then at rest.
     for i in range(100):
@@ -265,11 +300,14 @@ def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ro
     assert 'calibrated at' in log
 
 
+@pytest.mark.parametrize('estimator', ESTIMATORS)
 def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(processes,
-                                                                              ros_node):
+                                                                              ros_node,
+                                                                              estimator):
     """Plant (lockstep, sensor noise and gyro bias) → filter (sim time) → probe controller.
 
-    The plant holds the bike for its minimum hold (1.5 s); the filter calibrates on it. The
+    The plant holds the bike for its minimum hold (1.5 s); the filter calibrates on it (the
+    complementary filter over its 1 s window, the Kalman filter as its bias is learnt). The
     probe says ``controller/ready`` once the filter's output is valid, as the controller
     does, and balances the bike with the paper's LQR on the *filtered* tilt and tilt rate
     (wheel state from the truth), answering each period only once it holds the filter's
@@ -306,7 +344,8 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
     node.create_subscription(JointState, contract.WHEEL_TOPIC, lambda _: None,
                              contract.STREAM_QOS)
     node.create_subscription(Imu, contract.IMU_TOPIC, on_est, contract.STREAM_QOS)
-    processes.start('rwbike_imu', 'complementary_filter', params={'use_sim_time': True})
+    processes.start('rwbike_imu', 'complementary_filter',
+                    params={'use_sim_time': True, 'estimator': estimator})
     plant = processes.start('rwbike_plant', 'sim', params={
         'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
     ros_node.spin_until(lambda: plant.poll() is not None, timeout=90,
@@ -316,14 +355,106 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
     release = 150                     # the default minimum hold, 1.5 s
     boundaries = [T0_NS + k * 10_000_000 for k in range(release + 201)]
     assert sorted(truth) == boundaries and set(boundaries) <= set(est)
-    # Not valid while calibrating (the first 1 s of samples), valid from then on.
+    # Not valid while calibrating (the complementary filter: the first 1 s of samples), valid
+    # from then on, and before the release.
     flags = [valid[s] for s in boundaries]
-    assert flags[:100] == [False] * 100 and all(flags[101:])
+    first_valid = flags.index(True)
+    assert not any(flags[:first_valid]) and all(flags[first_valid:])
+    assert first_valid in (100, 101) if estimator == 'complementary' else \
+        0 < first_valid < release
     err = np.array([est[s][0] - truth[s][0] for s in boundaries])
-    # Calibrated at rest: the tilt is right when the bike is let go, and stays right while
-    # it balances (the bias, 0.01 rad/s, was learnt before).
-    assert np.max(np.abs(err[101:release + 1])) < math.radians(0.1)
+    # Calibrated at rest: the tilt is right when the bike is let go (over the last 0.5 s of
+    # the hold), and stays right while it balances (the bias, 0.01 rad/s, was learnt before).
+    settled = max(first_valid, release - 50)
+    assert np.max(np.abs(err[settled:release + 1])) < math.radians(0.1), err[first_valid:]
     assert np.max(np.abs(err[release:])) < math.radians(0.3)
-    rates = np.array([est[s][1] - truth[s][1] for s in boundaries[101:release + 1]])
+    rates = np.array([est[s][1] - truth[s][1] for s in boundaries[first_valid:release + 1]])
     assert abs(rates.mean()) < 0.002
     assert abs(truth[boundaries[-1]][0]) < math.radians(0.5)  # balanced on the estimate
+
+
+# --- the estimator parameter ----------------------------------------------------------------
+
+@pytest.mark.parametrize('first, then', [('kalman', 'complementary'),
+                                         ('complementary', 'kalman')])
+def test_the_estimator_is_switched_at_run_time_and_the_estimate_goes_on(processes, ros_node,
+                                                                        first, then):
+    raw = RawImu(ros_node)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'estimator': first, 'calibration_duration_s': 0.5,
+                                   'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    client = AsyncParameterClient(ros_node.node, contract.FILTER_NODE)
+    assert client.wait_for_services(timeout_sec=20)
+    tilt, bias = math.radians(2.0), 0.02
+    t = raw.send_static(tilt, 300, bias=bias, noise=0.03, seed=5)
+    assert convert.imu_estimate_valid(raw.out[-1])
+    before = roll_of(raw.out[-1])
+
+    assert _set(ros_node, client, 'estimator', then).successful
+    ros_node.spin_until(lambda: any(v['estimator'] == then for _, v in raw.changes),
+                        timeout=10, what='the switch reported on /diagnostics')
+    switched = next(v for _, v in raw.changes if v['estimator'] == then)
+    assert switched['accepted'] == '300' and switched['calibrated'] == 'True'
+    assert float(switched['gyro_bias_x_rad_s']) == pytest.approx(bias, abs=0.002)
+    assert float(switched['roll_rad']) == pytest.approx(before, abs=1e-6)
+
+    raw.send_static(tilt, 200, bias=bias, noise=0.03, t0=t, seed=6)
+    after = raw.out[300:]
+    assert [convert.stamp_to_ns(m.header.stamp) for m in after] == [
+        t + i * DT_NS for i in range(200)]                   # it goes on, nothing lost
+    assert all(convert.imu_estimate_valid(m) for m in after)  # valid throughout
+    # No jump: the first update moves the tilt by a fraction of the accelerometer's noise
+    # (a filter started afresh would take the accelerometer's tilt, ~0.003 rad off).
+    assert abs(roll_of(after[0]) - before) < 0.001
+    assert np.mean([roll_of(m) for m in after]) == pytest.approx(tilt, abs=math.radians(0.1))
+    assert abs(np.mean([convert.imu_roll(m)[1] for m in after])) < 0.002   # bias kept
+    ros_node.spin_until(lambda: raw.diag.get('accepted') == '500', timeout=10,
+                        what='the new estimator in /diagnostics')
+    assert raw.diag['estimator'] == then and raw.diag['rejected'] == '0'
+    assert set(raw.diag) - {'message'} == DIAG_KEYS | ESTIMATOR_DIAG_KEYS[then]
+    log = processes.log_text(proc)
+    assert f'estimator switched from {first} to {then}' in log, log
+
+
+def test_bad_estimator_parameters_are_refused_with_the_reason_and_change_nothing(processes,
+                                                                              ros_node):
+    raw = RawImu(ros_node)
+    processes.start('rwbike_imu', 'complementary_filter', params={'diagnostics_period_s': 0.1})
+    raw.wait_for_filter()
+    client = AsyncParameterClient(ros_node.node, contract.FILTER_NODE)
+    assert client.wait_for_services(timeout_sec=20)
+    refusals = [
+        ('estimator', 'ukf', "estimator: 'ukf' is not allowed; choose one of "
+                             "'complementary', 'kalman'"),
+        ('estimator', '', "estimator: '' is not allowed"),
+        ('imu_height_m', 20.0, 'imu_height_m'),
+        ('gyro_noise_rad_s_rthz', 0.0, 'gyro_noise_rad_s_rthz: 0.0 is outside (0, 1]'),
+        ('adaptive_no_trust_g', 0.05, 'adaptive_full_trust_g < adaptive_no_trust_g'),
+        ('adaptive_full_trust_g', math.nan, 'adaptive_full_trust_g'),   # (rclpy's words)
+        ('time_constant_s', -1.0, 'time_constant_s'),    # the other estimator's, refused too
+    ]
+    for name, value, reason in refusals:
+        result = _set(ros_node, client, name, value)
+        assert not result.successful, (name, value)
+        assert reason in result.reason, (name, value, result.reason)
+    names = ['estimator', 'imu_height_m', 'gyro_noise_rad_s_rthz', 'adaptive_no_trust_g',
+             'adaptive_full_trust_g', 'time_constant_s']
+    future = client.get_parameters(names)
+    ros_node.spin_until(future.done, timeout=10, what='the parameters')
+    got = [v.string_value or v.double_value for v in future.result().values]
+    assert got == ['kalman', 0.25, pytest.approx(0.005 / math.sqrt(200.0)), 0.2, 0.1, 1.0]
+
+    # The thresholds act on the next sample: |a| = 1.15 g weighs 0.5 by default, 1 with the
+    # full-trust band widened to 20 %.
+    def weight_of(stamp_ns):
+        raw.send(stamp_ns, [0.0, 0.0, 1.15 * G], [0.0, 0.0, 0.0])
+        ros_node.spin_until(lambda: raw.diag.get('accepted') == str(stamp_ns // DT_NS - 199),
+                            timeout=10, what='the sample in /diagnostics')
+        return float(raw.diag['accel_weight'])
+    raw.send_static(0.0, 2)
+    assert weight_of(T0_NS + 2 * DT_NS) == pytest.approx(0.5)
+    assert _set(ros_node, client, 'adaptive_no_trust_g', 0.3).successful
+    assert _set(ros_node, client, 'adaptive_full_trust_g', 0.2).successful
+    assert weight_of(T0_NS + 3 * DT_NS) == pytest.approx(1.0)
+    assert raw.diag['estimator'] == 'kalman'
