@@ -380,11 +380,12 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FAULT']
         ros_node.spin_until(fault, timeout=WAIT_S, what='the stale fault')
         seen_before_restart = list(obs.imu_stamps)
-        # Restarted under a balancing bike, the filter must not calibrate again: a new
-        # calibration would wait for a bike at rest, and the controller does not act on a
-        # calibrating filter (docs/nodes.md). So, as a user would, without it.
+        # Restarted under a balancing bike, the filter must be valid at once: the controller
+        # does not act on a filter still learning its bias (docs/nodes.md). So, as a user
+        # would, the complementary filter without its calibration.
         processes.start_command('imu_filter_restarted', run.loop.commands['imu_filter']
-                                + ['-p', 'calibration_duration_s:=0.0'])
+                                + ['-p', 'estimator:=complementary',
+                                   '-p', 'calibration_duration_s:=0.0'])
 
         def rearmed():
             k_f = fault()[0]

@@ -347,12 +347,14 @@ def test_lockstep_loop_settles(tmp_path_factory, ros_node, strategy, sensing, ti
 
 
 def test_lockstep_imu_run_starts_from_a_calibrated_filter(tmp_path_factory, ros_node):
-    # The filter calibrates on the held bike (its first 1 s of samples): meanwhile its
-    # output is not valid, the controller gives 0 V and does not arm; then it arms and
-    # commands (the bike still held) until t_0, where the estimate is the true tilt.
+    # The filter calibrates on the held bike (the Kalman filter of the loop's params file
+    # learns its bias in about 0.5 s of samples; the complementary filter takes 1 s):
+    # meanwhile its output is not valid, the controller gives 0 V and does not arm; then it
+    # arms and commands (the bike still held) until t_0, where the estimate is the true tilt.
     run = cached_run(tmp_path_factory, ros_node, 'lqr', 'imu', 2.0, 3.0)
     volts = np.array(run.voltages)
-    calibration_ticks = 100
+    calibration_ticks = int(np.flatnonzero(volts != 0.0)[0])
+    assert 0 < calibration_ticks < HELD_PERIODS - 10, calibration_ticks
     assert np.all(volts[:calibration_ticks] == 0.0), volts[:calibration_ticks]
     assert np.all(np.abs(volts[calibration_ticks:HELD_PERIODS + 1]) > 1.0)
     t_est = np.array([t for t, _ in run.estimates])
@@ -362,7 +364,8 @@ def test_lockstep_imu_run_starts_from_a_calibrated_filter(tmp_path_factory, ros_
     x0 = run.truth[run.free][0]
     assert abs(est[k0][0] - x0[0]) < np.radians(0.1), (est[k0], x0)
     filt = next(v for k, v in run.diagnostics.items() if 'complementary filter' in k)
-    assert filt['calibration'] == 'done' and filt['calibration_refusals'] == '0', filt
+    assert filt['estimator'] == 'kalman', filt
+    assert filt['calibration'] == 'done' and filt.get('calibration_refusals', '0') == '0', filt
     assert float(filt['gyro_bias_x_rad_s']) == pytest.approx(0.01, abs=0.002)   # the plant's
 
 
