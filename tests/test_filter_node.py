@@ -64,6 +64,13 @@ class RawImu:
                     self.changes.append((convert.stamp_to_ns(msg.header.stamp),
                                          dict(self.diag)))
 
+    def start(self, processes, **params):
+        """Start the filter node (diagnostics every 0.1 s unless given) and wait for it."""
+        proc = processes.start('rwbike_imu', 'complementary_filter',
+                               params={'diagnostics_period_s': 0.1, **params})
+        self.wait_for_filter()
+        return proc
+
     def wait_for_filter(self):
         self.probe.spin_until(lambda: self.pub.get_subscription_count() >= 1
                               and self.sub.get_publisher_count() >= 1
@@ -145,10 +152,7 @@ def test_without_calibration_the_first_sample_passes_straight_through(processes,
 def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, ros_node,
                                                                     estimator):
     raw = RawImu(ros_node)
-    proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
-                                   'diagnostics_period_s': 0.1})
-    raw.wait_for_filter()
+    proc = raw.start(processes, estimator=estimator, calibration_duration_s=0.0)
     t = raw.send_static(0.1, 10)
     raw.send(t, [math.nan, 0.0, G], [0.0, 0.0, 0.0])                  # not finite
     raw.send(t + DT_NS, [0.0, 0.0, G], [0.0, 0.0, 0.0], frame='camera')  # wrong frame
@@ -172,10 +176,7 @@ def test_bad_samples_are_refused_counted_and_the_node_keeps_running(processes, r
 def test_time_going_back_resets_the_filter_and_a_replay_is_filtered_again(processes,
                                                                           ros_node, estimator):
     raw = RawImu(ros_node)
-    proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
-                                   'diagnostics_period_s': 0.1})
-    raw.wait_for_filter()
+    proc = raw.start(processes, estimator=estimator, calibration_duration_s=0.0)
     t0, n = 5 * T0_NS, 250    # 1.25 s of samples: going back to t0 is beyond stamp_reset_s
     raw.send_static(0.05, n, bias=0.01, noise=0.02, t0=t0, seed=4)
     first = [(convert.stamp_to_ns(m.header.stamp), convert.imu_roll(m)) for m in raw.out]
@@ -244,10 +245,7 @@ def test_parameters_are_validated_and_change_the_filter_at_run_time(processes, r
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
 def test_signals_end_the_filter_cleanly(processes, ros_node, sig, estimator):
     raw = RawImu(ros_node)
-    proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'estimator': estimator, 'calibration_duration_s': 0.0,
-                                   'diagnostics_period_s': 0.1})
-    raw.wait_for_filter()
+    proc = raw.start(processes, estimator=estimator, calibration_duration_s=0.0)
     raw.send_static(0.05, 20)
     assert processes.stop(proc, sig) == 0
     log = processes.log_text(proc)
@@ -380,10 +378,7 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
 def test_the_estimator_is_switched_at_run_time_and_the_estimate_goes_on(processes, ros_node,
                                                                         first, then):
     raw = RawImu(ros_node)
-    proc = processes.start('rwbike_imu', 'complementary_filter',
-                           params={'estimator': first, 'calibration_duration_s': 0.5,
-                                   'diagnostics_period_s': 0.1})
-    raw.wait_for_filter()
+    proc = raw.start(processes, estimator=first, calibration_duration_s=0.5)
     client = AsyncParameterClient(ros_node.node, contract.FILTER_NODE)
     assert client.wait_for_services(timeout_sec=20)
     tilt, bias = math.radians(2.0), 0.02

@@ -201,8 +201,8 @@ class FilterNode(Node):
                 f'calibration window {cal.windows} refused {when}: {cal.last_refusal}; '
                 'trying again (estimates stay not valid until the robot is still)')
         elif before[0] and not f.calibrated and f.initialised:
-            self.get_logger().warning(f'estimates not valid any more {when}: the gyro bias is '
-                                      'uncertain again')
+            self.get_logger().warning(f'estimates not valid any more {when}: the gyro bias '
+                                      'is being learnt again')
         self._publish_diagnostics(report='change', stamp_ns=stamp_ns)
 
     def _publish_diagnostics(self, report: str = 'periodic', stamp_ns: int | None = None
