@@ -31,7 +31,7 @@ from rwbike_bringup.nodes import LOOP
 CHOICE_HELP = {
     'mode': 'realtime: the plant follows the wall clock; lockstep: it owns time (/clock), '
             'one control period per command, deterministic',
-    'sensing': 'imu: IMU + complementary filter + encoder; ideal: the controller reads '
+    'sensing': 'imu: IMU + tilt estimator (Kalman filter) + encoder; ideal: the controller reads '
                'state/true',
     'strategy': 'initial control strategy (switch it at run time with ros2 param set '
                 '/controller strategy ...)',

@@ -83,7 +83,7 @@ def report_text(study: StudyResult) -> str:
              f'MCAP bag; the criteria are computed from the bags as `rwbike analyze` does. '
              f'"offline" is the closed loop without ROS (`rwbike paper`); "ideal" sensing '
              f'is the paper\'s assumption (the controller reads the true state), "imu" the '
-             f'robot\'s (IMU with noise and bias, complementary filter, encoder).', '']
+             f'robot\'s (IMU with noise and bias, the filter\'s tilt estimator, encoder).', '']
     for tilt, number in ((1.0, 2), (3.0, 3)):
         if tilt not in study.tables:
             continue
