@@ -257,6 +257,8 @@ def test_signals_end_the_filter_cleanly(processes, ros_node, sig, estimator):
     ({'estimator': 'ukf'}, "estimator refused at start-up: estimator: 'ukf' is not allowed; "
                            "choose one of 'complementary', 'kalman'"),
     ({'imu_height_m': 20.0}, 'imu_height_m refused at start-up'),
+    ({'estimator': 'complementary', 'adaptive_no_trust_g': 0.05},
+     'adaptive_full_trust_g < adaptive_no_trust_g <= 1 (in g), got 0.1 and 0.05'),
 ])
 def test_bad_start_up_parameter_ends_with_a_clear_message(processes, given, said):
     proc = processes.start('rwbike_imu', 'complementary_filter', params=given)

@@ -99,6 +99,7 @@ class FilterNode(Node):
         rules.declare('diagnostics_period_s', 1.0, 'Period of /diagnostics (wall clock, s)',
                       range=(0.05, 60.0), read_only=True)
         values = rules.values()
+        filter_params.check(values)   # the rules across settings, at start-up too
         name = values['estimator']
         self.filter = make_estimator(
             name, **{n: values[n] for n in filter_params.config_fields(name)})
