@@ -63,6 +63,25 @@ STREAM_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: Wall-independent slack of a stream writer: the history holds this much simulated time of
+#: samples, whatever the rate (at 1 kHz, depth 100 was 0.1 s: a test observer descheduled
+#: for a moment lost state/true samples of a lockstep run).
+STREAM_SLACK_S = 1.0
+
+
+def stream_qos(rate_hz: float) -> QoSProfile:
+    """:data:`STREAM_QOS` with a history of :data:`STREAM_SLACK_S` of samples at ``rate_hz``.
+
+    Parameters
+    ----------
+    rate_hz : float
+        The rate the writer publishes at (Hz); depth is never below ``STREAM_QOS.depth``.
+    """
+    return QoSProfile(history=STREAM_QOS.history, reliability=STREAM_QOS.reliability,
+                      durability=STREAM_QOS.durability,
+                      depth=max(STREAM_QOS.depth, int(round(rate_hz * STREAM_SLACK_S))))
+
+
 #: Commands: only the newest matters, but none may be dropped in lockstep.
 COMMAND_QOS = STREAM_QOS
 #: /clock as rclpy's TimeSource subscribes to it (best effort, depth 1): a reliable

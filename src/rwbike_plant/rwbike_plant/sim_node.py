@@ -160,13 +160,14 @@ class PlantNode(Node):
         self._gyro_var = p['gyro_noise_std_rad_s'] ** 2
         self._wait_for = p['wait_for']
 
-        qos = contract.STREAM_QOS
         self._imu_pub, self._wheel_pub, self._truth_pub = (
-            self.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(
-                matched=self._on_subscriber))
-            for msg_type, topic in ((Imu, contract.IMU_RAW_TOPIC),
-                                    (JointState, contract.WHEEL_TOPIC),
-                                    (JointState, contract.TRUE_STATE_TOPIC)))
+            self.create_publisher(msg_type, topic, contract.stream_qos(rate_hz),
+                                  event_callbacks=PublisherEventCallbacks(
+                                      matched=self._on_subscriber))
+            for msg_type, topic, rate_hz in (
+                (Imu, contract.IMU_RAW_TOPIC, p['imu_rate_hz']),
+                (JointState, contract.WHEEL_TOPIC, p['encoder_rate_hz']),
+                (JointState, contract.TRUE_STATE_TOPIC, p['truth_rate_hz'])))
         self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
                                                contract.DIAGNOSTICS_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, contract.CLOCK_TOPIC,
