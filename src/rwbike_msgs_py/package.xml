@@ -3,7 +3,7 @@
 <package format="3">
   <name>rwbike_msgs_py</name>
   <version>0.1.0</version>
-  <description>The rwbike interface contract: topic names, QoS, frames, message conversions, and MCAP bag record/play/read.</description>
+  <description>The rwbike interface contract: topic names, QoS, frames, message conversions, and the node helpers (entry, parameters, shutdown, times, argument types).</description>
   <maintainer email="maintainers@rwbike.org">rwbike maintainers</maintainer>
   <license>Apache-2.0</license>
 

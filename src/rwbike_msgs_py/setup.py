@@ -15,12 +15,6 @@ setup(
     zip_safe=True,
     maintainer='rwbike maintainers',
     maintainer_email='maintainers@rwbike.org',
-    description='The rwbike interface contract: topic names, QoS, frames, message conversions, and MCAP bag record/play/read.',
+    description='The rwbike interface contract: topic names, QoS, frames, message conversions, and the node helpers (entry, parameters, shutdown, times, argument types).',
     license='Apache-2.0',
-    entry_points={
-        'console_scripts': [
-            'record = rwbike_msgs_py.record_node:main',
-            'play = rwbike_msgs_py.play_node:main',
-        ],
-    },
 )

@@ -1,1 +1,1 @@
-"""The rwbike interface contract: topic names, QoS, frames, message conversions, and MCAP bag record/play/read."""
+"""The rwbike interface contract: topic names, QoS, frames, message conversions, and the node helpers (entry, parameters, shutdown, times, argument types)."""

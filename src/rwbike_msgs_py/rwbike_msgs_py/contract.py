@@ -50,6 +50,21 @@ PLANT_NODE = 'plant'
 FILTER_NODE = 'imu_filter'
 CONTROLLER_NODE = 'controller'
 DRIVER_NODE = 'driver'
+RECORDER_NODE = 'rwbike_recorder'
+PLAYER_NODE = 'rwbike_player'
+
+#: std_msgs/Bool, the bag recorder's ``~/ready`` (:data:`READY_QOS`): False at start, True
+#: once it records every topic it was asked for, each subscription matched with a publisher
+#: (``docs/nodes.md``, recorder). Relative to the recorder's namespace and name:
+#: :func:`recorder_ready_topic`.
+RECORDER_READY_SUFFIX = 'ready'
+
+
+def recorder_ready_topic(node_name: str = RECORDER_NODE) -> str:
+    """The relative topic of a recorder's readiness, ``'<node_name>/ready'``: in the
+    namespace of whoever subscribes, as the recorder's ``~/ready`` is in its own."""
+    return f'{node_name}/{RECORDER_READY_SUFFIX}'
+
 
 #: Every stream of the control loop is reliable: in lockstep no sample may be lost, and at
 #: these rates (≤ 1 kHz, small messages) reliability costs nothing measurable. The depth is
@@ -80,9 +95,9 @@ DIAGNOSTICS_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-#: controller/ready: reliable and transient local with depth 1, so a plant (or driver)
-#: started after the controller gets its current readiness at once, and a newer value
-#: replaces an older one.
+#: controller/ready and the recorder's ~/ready: reliable and transient local with depth 1,
+#: so a subscriber started after the publisher gets its current readiness at once, and a
+#: newer value replaces an older one.
 READY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,

@@ -1,5 +1,5 @@
 """Times as exact decimal seconds, without ROS (used by :mod:`rwbike_msgs_py.convert` and
-:mod:`rwbike_msgs_py.bag`).
+:mod:`rwbike_bag.series`).
 
 A float holds an epoch time to about 0.2 µs only; diagnostics values that are compared with
 message stamps (the plant's release time, a controller tick's time) are written as exact

@@ -1,15 +1,9 @@
-"""``ros2 run rwbike_msgs_py play``: publish a bag's messages with their original timing.
+"""``ros2 run rwbike_bag play``: publish a bag's messages with their original timing.
 
-    ros2 run rwbike_msgs_py play BAG [--rate R] [--loop] [--topics T ...]
+    ros2 run rwbike_bag play BAG [--rate R] [--loop] [--topics T ...]
         [--start-offset S] [--clock [HZ]] [--wait-for-subscribers S [--min-subscribers N]]
 
-Each message is published as the serialized bytes stored in the bag (``publish`` of
-``bytes``: no deserialize / serialize). A message logged ``Δ`` after the playback start is
-published ``Δ / R`` after it. Every topic is published with a QoS built from the profiles
-recorded for it (:func:`rwbike_msgs_py.bag.playback_qos`). ``--clock`` publishes ``/clock``
-at HZ (default 40 Hz) with the bag's log time at the playback position, so nodes on sim
-time follow the bag; a ``/clock`` recorded in the bag is then not replayed. Ctrl-C and SIGTERM
-stop it between two messages (exit 0).
+Options and behaviour: docs/nodes.md ("player"); the timing is :mod:`rwbike_bag.playback`'s.
 """
 
 from __future__ import annotations
@@ -27,13 +21,17 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from rwbike_msgs_py import bag, entry, shutdown
+from rwbike_bag.endpoints import message_class, qos_from_bag
+from rwbike_bag.errors import BagError
+from rwbike_bag.playback import PlaybackSchedule
+from rwbike_bag.qos import playback_qos
+from rwbike_bag.reader import BagInfo, bag_info, read_messages, resolve_topic
+from rwbike_msgs_py import contract, entry, shutdown
+from rwbike_msgs_py.argtypes import nonnegative_float, positive_float, positive_int
 from rwbike_msgs_py.contract import CLOCK_QOS, CLOCK_TOPIC
 from rwbike_msgs_py.convert import ns_to_stamp
-from rwbike_msgs_py.record_node import message_class, qos_from_bag
 
 DEFAULT_CLOCK_HZ = 40.0
-DEFAULT_NODE_NAME = 'rwbike_player'
 #: Longest single wait (s): how quickly the loop notices Ctrl-C and /clock deadlines.
 MAX_WAIT_S = 0.05
 #: How long the player waits at the end for reliable subscribers to acknowledge (s).
@@ -45,7 +43,7 @@ class Player(Node):
 
     Parameters
     ----------
-    info : rwbike_msgs_py.bag.BagInfo
+    info : rwbike_bag.reader.BagInfo
         The (validated) bag.
     topics : list of str
         Fully qualified topics of the bag to play.
@@ -57,20 +55,21 @@ class Player(Node):
         Publish ``/clock`` at this rate; ``None`` for no clock.
     """
 
-    def __init__(self, info: bag.BagInfo, topics: list[str], rate: float = 1.0,
+    def __init__(self, info: BagInfo, topics: list[str], rate: float = 1.0,
                  start_offset_s: float = 0.0, clock_hz: float | None = None,
-                 node_name: str = DEFAULT_NODE_NAME):
+                 node_name: str = contract.PLAYER_NODE):
         super().__init__(node_name)
         self.info = info
         self.topics = list(topics)
         self.rate = float(rate)
         self.start_ns = info.start_time_ns + int(round(start_offset_s * 1e9))
         self.clock_hz = clock_hz
+        self.schedule = PlaybackSchedule(self.start_ns, self.rate, clock_hz)
         self.published = 0
         self._bag_pubs = {}
         for topic in self.topics:
             meta = info.topics[topic]
-            qos = qos_from_bag(bag.playback_qos(meta.offered_qos_profiles))
+            qos = qos_from_bag(playback_qos(meta.offered_qos_profiles))
             self._bag_pubs[topic] = self.create_publisher(message_class(meta.msgtype), topic,
                                                           qos)
         self._clock_pub = (self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
@@ -97,23 +96,20 @@ class Player(Node):
         self._clock_pub.publish(Clock(clock=ns_to_stamp(max(0, bag_ns))))
 
     def play_once(self, executor) -> None:
-        """Play the bag from the start offset to its end once."""
+        """Play the bag from the start offset to its end once, as :attr:`schedule` says."""
+        schedule = self.schedule
         wall0 = time.monotonic()
-        period = 1.0 / self.clock_hz if self._clock_pub is not None else math.inf
-        next_clock = wall0 if self._clock_pub is not None else math.inf
-
-        def bag_now() -> int:
-            return self.start_ns + int((time.monotonic() - wall0) * self.rate * 1e9)
-
+        clock = self._clock_pub is not None
+        next_clock = wall0 if clock else math.inf
         last_ns = self.start_ns
-        for m in bag.read_messages(self.info.path, self.topics, info=self.info,
-                                   start_time_ns=self.start_ns):
-            due = wall0 + (m.log_time_ns - self.start_ns) / 1e9 / self.rate
+        for m in read_messages(self.info.path, self.topics, info=self.info,
+                               start_time_ns=self.start_ns):
+            due = wall0 + schedule.due_s(m.log_time_ns)
             while True:
                 now = time.monotonic()
                 if now >= next_clock:
-                    self._publish_clock(min(bag_now(), m.log_time_ns))
-                    next_clock = max(next_clock + period, now)
+                    self._publish_clock(schedule.clock_ns(now - wall0, m.log_time_ns))
+                    next_clock = max(next_clock + schedule.clock_period_s, now)
                 if now >= due:
                     break
                 if shutdown.stop_requested() or not self.context.ok():
@@ -125,7 +121,7 @@ class Player(Node):
             self._bag_pubs[m.topic].publish(m.data)
             self.published += 1
             last_ns = m.log_time_ns
-        if self._clock_pub is not None:
+        if clock:
             self._publish_clock(last_ns)
 
     def wait_for_acks(self) -> None:
@@ -135,75 +131,45 @@ class Player(Node):
                 pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The player's command line."""
     parser = argparse.ArgumentParser(
-        prog='ros2 run rwbike_msgs_py play',
+        prog='ros2 run rwbike_bag play',
         description='Publish the messages of an MCAP bag with their original timing.')
     parser.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    parser.add_argument('-r', '--rate', type=_positive_float, default=1.0, metavar='R',
+    parser.add_argument('-r', '--rate', type=positive_float, default=1.0, metavar='R',
                         help='playback speed factor (default: %(default)s)')
     parser.add_argument('-l', '--loop', action='store_true', help='play again and again')
     parser.add_argument('--topics', nargs='+', metavar='TOPIC',
                         help='play only these topics (default: all)')
-    parser.add_argument('--start-offset', type=_non_negative_float, default=0.0,
+    parser.add_argument('--start-offset', type=nonnegative_float, default=0.0,
                         metavar='S', help='skip the first S seconds of the bag')
-    parser.add_argument('--clock', type=_positive_float, nargs='?', const=DEFAULT_CLOCK_HZ,
+    parser.add_argument('--clock', type=positive_float, nargs='?', const=DEFAULT_CLOCK_HZ,
                         default=None, metavar='HZ',
                         help=f'publish /clock from the bag\'s time at HZ '
                              f'(default {DEFAULT_CLOCK_HZ:g} Hz when given without a value)')
-    parser.add_argument('--wait-for-subscribers', type=_non_negative_float, default=0.0,
+    parser.add_argument('--wait-for-subscribers', type=nonnegative_float, default=0.0,
                         metavar='S', help='before playing, wait up to S seconds until every '
                         'topic has a subscriber (default: do not wait)')
-    parser.add_argument('--min-subscribers', type=_positive_int, default=1, metavar='N',
+    parser.add_argument('--min-subscribers', type=positive_int, default=1, metavar='N',
                         help='with --wait-for-subscribers, wait for N subscribers per topic '
                              '(default: %(default)s)')
     return parser
 
 
-def _select_topics(info: bag.BagInfo, wanted: list[str] | None, clock: bool) -> list[str]:
+def _select_topics(info: BagInfo, wanted: list[str] | None, clock: bool) -> list[str]:
     if wanted:
-        topics = [bag.resolve_topic(info, t) for t in wanted]
+        topics = [resolve_topic(info, t) for t in wanted]
     else:
         topics = [t for t, meta in info.topics.items() if meta.message_count > 0]
     if clock and CLOCK_TOPIC in topics:
         topics.remove(CLOCK_TOPIC)
     for t in topics:
         if info.topics[t].message_count == 0:
-            raise bag.BagError(f'{info.path}: topic {t!r} has no messages')
+            raise BagError(f'{info.path}: topic {t!r} has no messages')
         message_class(info.topics[t].msgtype)
     if not topics:
-        raise bag.BagError(f'{info.path}: nothing to play')
+        raise BagError(f'{info.path}: nothing to play')
     return topics
 
 
@@ -215,10 +181,10 @@ def open_player(args: argparse.Namespace) -> Player:
     ValueError
         If the bag cannot be played as asked (``BagError``, unknown message types).
     """
-    info = bag.bag_info(args.bag)
+    info = bag_info(args.bag)
     topics = _select_topics(info, args.topics, args.clock is not None)
     if args.start_offset * 1e9 > info.end_time_ns - info.start_time_ns:
-        raise bag.BagError(f'--start-offset {args.start_offset:g} s is beyond the end of '
+        raise BagError(f'--start-offset {args.start_offset:g} s is beyond the end of '
                            f'{info.path} ({info.duration_s:.3f} s long)')
     return Player(info, topics, rate=args.rate, start_offset_s=args.start_offset,
                   clock_hz=args.clock)
@@ -241,7 +207,7 @@ def play(args: argparse.Namespace, node: Player, executor) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``ros2 run rwbike_msgs_py play``: :func:`rwbike_msgs_py.entry.run_node`."""
+    """``ros2 run rwbike_bag play``: :func:`rwbike_msgs_py.entry.run_node`."""
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
     return entry.run_node(functools.partial(open_player, args), argv,

@@ -7,12 +7,13 @@
   rates and turning it into series (plus an optional analysis step), seconds per minute.
 - :func:`writer_throughput`: the streaming MCAP writer alone (no ROS), msgs/s.
 
-``make bench`` (``rwbike_bringup/bench.py``) prints them. The machine is noisy: compare
-numbers from one run side by side.
+``make bench`` prints them (docs/benchmarks.md). The machine is noisy: compare numbers
+from one run side by side.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -21,7 +22,32 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from rwbike_msgs_py import bag, contract
+import rclpy
+from ament_index_python.packages import get_package_prefix
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from rwbike_bag.cdr import (
+    CLOCK,
+    DIAGNOSTIC_ARRAY,
+    FLOAT64,
+    IMU,
+    JOINT_STATE,
+    StatusSpec,
+    clock_cdr,
+    diagnostics_cdr,
+    float64_cdr,
+    imu_cdr,
+    joint_state_cdr,
+)
+from rwbike_bag.errors import BagError
+from rwbike_bag.qos import make_qos
+from rwbike_bag.reader import BagInfo, bag_info, readable_messages
+from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
+from rwbike_bag.series import run_series
+from rwbike_bag.writer import BagWriter, TopicSpec, write_bag
+from rwbike_msgs_py import contract, convert
 
 BENCH_TOPIC = '/bench/imu'
 #: Rates tried by default (msgs/s).
@@ -29,8 +55,7 @@ DEFAULT_RATES_HZ = (500.0, 1000.0, 2000.0, 4000.0, 8000.0)
 
 
 def _recorder_cmd(out: Path, *args: str) -> list[str]:
-    from ament_index_python.packages import get_package_prefix
-    exe = Path(get_package_prefix('rwbike_msgs_py')) / 'lib' / 'rwbike_msgs_py' / 'record'
+    exe = Path(get_package_prefix('rwbike_bag')) / 'lib' / 'rwbike_bag' / 'record'
     return [str(exe), '-o', str(out), '--discovery-interval', '0.2', *args]
 
 
@@ -72,17 +97,12 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
         ``sustained_rate_hz``: the highest rate with nothing dropped and the publisher
         keeping up (≥ 95 % of the rate), 0 if none; ``message_bytes``.
     """
-    import rclpy
-    from rclpy.node import Node
-
-    from rwbike_msgs_py import convert
-
     tmp = tempfile.TemporaryDirectory() if workdir is None else None
     base = Path(tmp.name if tmp else workdir)
-    context = rclpy.context.Context()
+    context = Context()
     rclpy.init(context=context)
     node = Node('bag_bench_publisher', context=context)
-    spinner = rclpy.executors.SingleThreadedExecutor(context=context)
+    spinner = SingleThreadedExecutor(context=context)
     spinner.add_node(node)
     pub = node.create_publisher(type(convert.raw_imu([0, 0, 9.81], [0, 0, 0], 0)),
                                 BENCH_TOPIC, contract.STREAM_QOS)
@@ -102,7 +122,7 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
                 mcap = out / f'{out.name}_0.mcap'
                 end = time.monotonic() + drain_timeout_s
                 while time.monotonic() < end:
-                    if bag.readable_messages(mcap).get(BENCH_TOPIC, 0) >= published:
+                    if readable_messages(mcap).get(BENCH_TOPIC, 0) >= published:
                         break
                     spinner.spin_once(timeout_sec=0.1)
             finally:
@@ -113,8 +133,8 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
             try:
-                recorded = bag.bag_info(out).topics[BENCH_TOPIC].message_count
-            except (bag.BagError, KeyError):
+                recorded = bag_info(out).topics[BENCH_TOPIC].message_count
+            except (BagError, KeyError):
                 recorded = 0
             runs.append({'rate_hz': float(rate), 'published': published, 'recorded': recorded,
                          'dropped': published - recorded,
@@ -128,58 +148,47 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
     ok = [r['rate_hz'] for r in runs
           if r['dropped'] == 0 and r['publish_rate_hz'] >= 0.95 * r['rate_hz']]
     return {'runs': runs, 'sustained_rate_hz': max(ok) if ok else 0.0,
-            'message_bytes': len(bag.imu_cdr(1))}
+            'message_bytes': len(imu_cdr(1))}
 
 
-def _contract_topics() -> bag.RunTopics:
-    return bag.RunTopics(
-        true_state=contract.TRUE_STATE_TOPIC, estimate=contract.ESTIMATE_TOPIC,
-        wheel=contract.WHEEL_TOPIC, voltage=contract.VOLTAGE_TOPIC,
-        diagnostics=contract.DIAGNOSTICS_TOPIC, clock=contract.CLOCK_TOPIC,
-        tilt_joint=contract.TILT_JOINT, wheel_joint=contract.WHEEL_JOINT,
-        diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT)
-
-
-def write_run_like_bag(path, minutes: float = 1.0) -> bag.BagInfo:
+def write_run_like_bag(path, minutes: float = 1.0) -> BagInfo:
     """A synthetic recorded run at the contract's rates, for timing the analysis.
 
     ``state/true``, ``state/estimate``, ``wheel/joint_states`` and ``motor/voltage_cmd`` at
     100 Hz, ``imu/data_raw`` and ``imu/data`` at 200 Hz, ``/clock`` with every IMU sample,
     ``/diagnostics`` at 1 Hz; a damped tilt oscillation.
     """
-    import math
-
     joints = (contract.TILT_JOINT, contract.WHEEL_JOINT)
     n_imu = int(minutes * 60 * 200)
     t0 = 1_000_000_000
-    specs = [bag.TopicSpec('/' + t, m, (bag.make_qos(),)) for t, m in (
-        (contract.TRUE_STATE_TOPIC, bag.JOINT_STATE), (contract.ESTIMATE_TOPIC, bag.JOINT_STATE),
-        (contract.WHEEL_TOPIC, bag.JOINT_STATE), (contract.VOLTAGE_TOPIC, bag.FLOAT64),
-        (contract.IMU_RAW_TOPIC, bag.IMU), (contract.IMU_TOPIC, bag.IMU))]
-    specs += [bag.TopicSpec(contract.CLOCK_TOPIC, bag.CLOCK),
-              bag.TopicSpec(contract.DIAGNOSTICS_TOPIC, bag.DIAGNOSTIC_ARRAY)]
+    specs = [TopicSpec('/' + t, m, (make_qos(),)) for t, m in (
+        (contract.TRUE_STATE_TOPIC, JOINT_STATE), (contract.ESTIMATE_TOPIC, JOINT_STATE),
+        (contract.WHEEL_TOPIC, JOINT_STATE), (contract.VOLTAGE_TOPIC, FLOAT64),
+        (contract.IMU_RAW_TOPIC, IMU), (contract.IMU_TOPIC, IMU))]
+    specs += [TopicSpec(contract.CLOCK_TOPIC, CLOCK),
+              TopicSpec(contract.DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY)]
 
     def records():
         for i in range(n_imu):
             t = t0 + i * 5_000_000
-            yield '/' + contract.IMU_RAW_TOPIC, t, bag.imu_cdr(t)
-            yield '/' + contract.IMU_TOPIC, t, bag.imu_cdr(t)
-            yield contract.CLOCK_TOPIC, t, bag.clock_cdr(t)
+            yield '/' + contract.IMU_RAW_TOPIC, t, imu_cdr(t)
+            yield '/' + contract.IMU_TOPIC, t, imu_cdr(t)
+            yield contract.CLOCK_TOPIC, t, clock_cdr(t)
             if i % 2 == 0:
                 s = i * 0.005
                 tilt = 0.05 * math.exp(-s) * math.cos(5 * s)
-                state = bag.joint_state_cdr(t, joints, (tilt, 0.0), (0.0, 10 * tilt))
+                state = joint_state_cdr(t, joints, (tilt, 0.0), (0.0, 10 * tilt))
                 yield '/' + contract.TRUE_STATE_TOPIC, t, state
                 yield '/' + contract.ESTIMATE_TOPIC, t, state
-                yield '/' + contract.WHEEL_TOPIC, t, bag.joint_state_cdr(
+                yield '/' + contract.WHEEL_TOPIC, t, joint_state_cdr(
                     t, joints[1:], (0.0,), (10 * tilt,))
-                yield '/' + contract.VOLTAGE_TOPIC, t + 1, bag.float64_cdr(-100 * tilt)
+                yield '/' + contract.VOLTAGE_TOPIC, t + 1, float64_cdr(-100 * tilt)
             if i % 200 == 0:
-                yield contract.DIAGNOSTICS_TOPIC, t, bag.diagnostics_cdr(t, [bag.StatusSpec(
+                yield contract.DIAGNOSTICS_TOPIC, t, diagnostics_cdr(t, [StatusSpec(
                     'controller', 0, 'ok', 'c', {contract.DIAG_KEY_STRATEGY: 'lqr',
                                                  contract.DIAG_KEY_FAULT: ''})])
 
-    return bag.write_bag(path, specs, records())
+    return write_bag(path, specs, records())
 
 
 def analysis_time_per_minute(minutes: float = 1.0, repeats: int = 3,
@@ -194,7 +203,7 @@ def analysis_time_per_minute(minutes: float = 1.0, repeats: int = 3,
         Timed repetitions; the best is reported.
     analyze : callable, optional
         ``analyze(path)`` to time, e.g. ``rwbike analyze``'s ``analyze_bag``; by default
-        :func:`rwbike_msgs_py.bag.run_series` with the contract's names (reading + series).
+        :func:`rwbike_bag.series.run_series` with the contract's names (reading + series).
 
     Returns
     -------
@@ -202,8 +211,7 @@ def analysis_time_per_minute(minutes: float = 1.0, repeats: int = 3,
         ``s_per_minute`` (best), ``all_s`` (every repetition, s), ``messages``,
         ``bag_bytes``.
     """
-    topics = _contract_topics()
-    step = analyze or (lambda p: bag.run_series(p, topics))
+    step = analyze or (lambda p: run_series(p, CONTRACT_RUN_TOPICS))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / 'minute'
         info = write_run_like_bag(path, minutes)
@@ -219,10 +227,10 @@ def analysis_time_per_minute(minutes: float = 1.0, repeats: int = 3,
 
 def writer_throughput(messages: int = 50_000) -> dict:
     """Messages per second the streaming writer takes (IMU-sized, no ROS)."""
-    data = bag.imu_cdr(1)
+    data = imu_cdr(1)
     with tempfile.TemporaryDirectory() as tmp:
-        writer = bag.BagWriter(Path(tmp) / 'w')
-        writer.add_topic(BENCH_TOPIC, bag.IMU)
+        writer = BagWriter(Path(tmp) / 'w')
+        writer.add_topic(BENCH_TOPIC, IMU)
         start = time.perf_counter()
         for i in range(messages):
             writer.write(BENCH_TOPIC, 1_000 + i, data)
