@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rwbike_msgs_py</exec_depend>
+  <exec_depend>rwbike_bag</exec_depend>
   <exec_depend>rwbike_plant</exec_depend>
   <exec_depend>rwbike_imu</exec_depend>
   <exec_depend>rwbike_control</exec_depend>

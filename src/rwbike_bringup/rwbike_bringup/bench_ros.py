@@ -723,13 +723,13 @@ def ros_section(options: argparse.Namespace) -> list:
 def bags_section(options: argparse.Namespace) -> list:
     """The ``bags`` bench section: recorder sustained rate, analysis time, writer throughput.
 
-    The figures are :mod:`rwbike_msgs_py.bag_bench`'s; the analysis timed is ``rwbike
+    The figures are :mod:`rwbike_bag.bench`'s; the analysis timed is ``rwbike
     analyze``'s (:func:`rwbike_bringup.commands.analyze.analyze_bag`: reading the bag,
     the series, the criteria). ``options.quick`` tries fewer rates for less time.
     """
+    from rwbike_bag import bench as bag_bench
     from rwbike_bringup.bench import Section
     from rwbike_bringup.commands.analyze import analyze_bag
-    from rwbike_msgs_py import bag_bench
 
     domain = ensure_isolation()
     if options.quick:
@@ -752,7 +752,7 @@ def bags_section(options: argparse.Namespace) -> list:
              'value': float(sustained), 'unit': 'msgs/s'},
             {'item': 'rwbike analyze per recorded minute', 'value': analysis['s_per_minute'],
              'unit': 's/min'},
-            {'item': 'reading + series alone (bag.run_series)', 'value': reading['s_per_minute'],
+            {'item': 'reading + series alone (run_series)', 'value': reading['s_per_minute'],
              'unit': 's/min'},
             {'item': 'bag writer alone (no ROS)', 'value': writer['msgs_per_s'],
              'unit': 'msgs/s'},
@@ -767,7 +767,7 @@ def bags_section(options: argparse.Namespace) -> list:
             f'analysis: {minutes:g} min of a run at the contract\'s rates '
             f'({analysis["messages"]} messages, {analysis["bag_bytes"] / 1e6:.2f} MB), best '
             f'of {repeats}, divided by its length; reading + series is the bag reading part '
-            'alone (rwbike_msgs_py.bag.run_series).',
+            'alone (rwbike_bag.series.run_series).',
             f'writer: {writer["messages"]} IMU-sized messages through the MCAP writer.',
             f'ROS_DOMAIN_ID {domain}.',
         ])

@@ -15,7 +15,7 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from rwbike_msgs_py.bag import RunSeries
+from rwbike_bag.series import RunSeries
 
 #: Panel titles as in the paper's captions.
 PANEL_TITLES = ('(a) tilt angle', '(b) reaction wheel angular speed',

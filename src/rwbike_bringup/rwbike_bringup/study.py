@@ -4,7 +4,7 @@ A *study* runs each (strategy, initial tilt, sensing) of the paper's Section 4 a
 loop in lockstep (``docs/architecture.md``): the plant, the IMU filter (IMU sensing only)
 and the controller are the installed executables with the default params files
 (:func:`rwbike_bringup.loop.loop_commands`), and the recorder
-(``ros2 run rwbike_msgs_py record``) writes the run's bag. Each run has a ROS domain of
+(``ros2 run rwbike_bag record``) writes the run's bag. Each run has a ROS domain of
 its own, so ``jobs`` runs go in parallel without seeing each other. Every bag is then
 analysed as ``rwbike analyze`` does (:func:`rwbike_bringup.commands.analyze.analyze_bag`);
 the criteria go beside the paper's Tables 2 and 3 and beside the offline closed loop
@@ -417,8 +417,8 @@ def recorded_topics(topic_set: str, sensing: str) -> tuple[str, ...]:
 
 
 def record_command(bag_dir: Path, topics: Sequence[str]) -> list[str]:
-    """The recorder's command line (``ros2 run rwbike_msgs_py record -o DIR TOPIC...``)."""
-    return [str(loop.executable('rwbike_msgs_py', 'record')), '-o', str(bag_dir),
+    """The recorder's command line (``ros2 run rwbike_bag record -o DIR TOPIC...``)."""
+    return [str(loop.executable('rwbike_bag', 'record')), '-o', str(bag_dir),
             '--discovery-interval', str(RECORDER_DISCOVERY_S), *topics]
 
 
@@ -612,7 +612,7 @@ class RunResult:
     filter_calibration : dict or None
         IMU runs: the filter's calibration when the plant let go (:func:`filter_calibration`).
     series : object
-        The bag's :class:`rwbike_msgs_py.bag.RunSeries` (not saved; for the figures).
+        The bag's :class:`rwbike_bag.series.RunSeries` (not saved; for the figures).
     """
 
     spec: RunSpec
@@ -1166,7 +1166,7 @@ def report_text(study: StudyResult) -> str:
              f'failed) in {study.wall_s:.0f} s wall time, {s.jobs} at a time. Each run is '
              f'the real loop in lockstep (plant `rwbike_plant sim`, filter '
              f'`rwbike_imu complementary_filter` for IMU sensing, controller '
-             f'`rwbike_control controller`) recorded by `rwbike_msgs_py record` into one MCAP '
+             f'`rwbike_control controller`) recorded by `rwbike_bag record` into one MCAP '
              f'bag; the criteria are computed from the bags as `rwbike analyze` does. '
              f'"offline" is the closed loop without ROS (`rwbike paper`); "ideal" sensing '
              f'is the paper\'s assumption (the controller reads the true state), "imu" the '

@@ -9,30 +9,11 @@ from __future__ import annotations
 import argparse
 import math
 
+# The types every command line shares are rwbike_msgs_py.argtypes'; re-exported here.
+from rwbike_msgs_py.argtypes import nonnegative_float as nonnegative_float
+from rwbike_msgs_py.argtypes import number as _number
+from rwbike_msgs_py.argtypes import positive_float as positive_float
 from rwbike_plant.model import PRESETS
-
-
-def _number(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    value = _number(text)
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
-
-
-def nonnegative_float(text: str) -> float:
-    """A finite number >= 0."""
-    value = _number(text)
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
-    return value
 
 
 def seed(text: str) -> int:

@@ -2,7 +2,7 @@
 
 Reads the bag directly (no ROS graph): the tilt from ``state/true`` (or ``state/estimate``),
 the wheel speed, the motor voltage commands and ``/diagnostics``
-(:func:`rwbike_msgs_py.bag.run_series`). The run starts at t_0, when the plant let go of the
+(:func:`rwbike_bag.series.run_series`). The run starts at t_0, when the plant let go of the
 held bike (the release in its ``/diagnostics``; in a bag without one, the first tilt
 sample): the tilt criteria are :func:`rwbike_control.criteria.evaluate` on the time axis
 "seconds since t_0", the held bike before it is left out; besides them: the largest
@@ -15,35 +15,33 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
+from rwbike_bag.series import (
+    RunSeries,
+    RunTopics,
+    fault_events,
+    run_series,
+    strategies_seen,
+    strategy_switches,
+    time_at_limit,
+)
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import print_json
 from rwbike_control.criteria import DEFAULT_WINDOW_S, evaluate
 from rwbike_control.strategies.base import PAPER_VOLTAGE_LIMIT_V
-from rwbike_msgs_py import bag, contract
 
 #: Where the tilt may come from (``--source``).
 SOURCES = ('auto', 'true', 'estimate')
 
 
-def contract_run_topics() -> bag.RunTopics:
-    """The interface contract's topic, joint and diagnostics-key names for the analysis."""
-    return bag.RunTopics(
-        true_state=contract.TRUE_STATE_TOPIC, estimate=contract.ESTIMATE_TOPIC,
-        wheel=contract.WHEEL_TOPIC, voltage=contract.VOLTAGE_TOPIC,
-        diagnostics=contract.DIAGNOSTICS_TOPIC, clock=contract.CLOCK_TOPIC,
-        tilt_joint=contract.TILT_JOINT, wheel_joint=contract.WHEEL_JOINT,
-        diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT,
-        diag_key_released_at=contract.DIAG_KEY_RELEASED_AT)
-
-
-def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
+def analyze_series(series: RunSeries, window_s: float = DEFAULT_WINDOW_S,
                    voltage_limit_v: float = PAPER_VOLTAGE_LIMIT_V,
-                   topics: bag.RunTopics | None = None) -> dict:
+                   topics: RunTopics | None = None) -> dict:
     """The analysis report of one run's series.
 
     Parameters
     ----------
-    series : rwbike_msgs_py.bag.RunSeries
+    series : rwbike_bag.series.RunSeries
     window_s : float
         Window of the MAE (s).
     voltage_limit_v : float
@@ -65,7 +63,7 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
     ValueError
         From the criteria (e.g. no tilt sample inside the window), naming the bag.
     """
-    topics = topics or contract_run_topics()
+    topics = topics or CONTRACT_RUN_TOPICS
     try:
         criteria = evaluate(series.t_tilt_s, series.tilt_rad, window_s=window_s)
     except ValueError as exc:
@@ -77,8 +75,8 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
             'samples': int(series.voltage_v.size),
             'max_abs_v': float(max(abs(series.voltage_v.min()), abs(series.voltage_v.max()))),
             'limit_v': float(voltage_limit_v),
-            'time_at_limit_s': bag.time_at_limit(series.t_voltage_s, series.voltage_v,
-                                                 voltage_limit_v),
+            'time_at_limit_s': time_at_limit(series.t_voltage_s, series.voltage_v,
+                                             voltage_limit_v),
         }
     # The run's strategies, switches and faults are those from t_0 on (before it the bike
     # was held: the filter calibrating, the controller not yet armed); the events before
@@ -101,10 +99,10 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
         'wheel_speed_max_abs_rad_s': (float(abs(series.wheel_speed_rad_s).max())
                                       if series.wheel_speed_rad_s.size else None),
         'diagnostics_statuses': len(events),
-        'strategies': bag.strategies_seen(from_t0, topics.diag_key_strategy),
-        'strategy_switches': [s for s in bag.strategy_switches(events, topics.diag_key_strategy)
+        'strategies': strategies_seen(from_t0, topics.diag_key_strategy),
+        'strategy_switches': [s for s in strategy_switches(events, topics.diag_key_strategy)
                               if s['t_s'] >= 0.0],
-        'faults': [f for f in bag.fault_events(events, topics.diag_key_fault)
+        'faults': [f for f in fault_events(events, topics.diag_key_fault)
                    if f['t_s'] >= 0.0],
         'duplicate_stamps': series.duplicate_stamps,
     }
@@ -112,10 +110,10 @@ def analyze_series(series: bag.RunSeries, window_s: float = DEFAULT_WINDOW_S,
 
 def analyze_bag(path, source: str = 'auto', window_s: float = DEFAULT_WINDOW_S,
                 voltage_limit_v: float = PAPER_VOLTAGE_LIMIT_V,
-                namespace: str | None = None) -> tuple[dict, bag.RunSeries]:
+                namespace: str | None = None) -> tuple[dict, RunSeries]:
     """Read a bag and analyse it: ``(report, series)`` (see :func:`analyze_series`)."""
-    topics = contract_run_topics()
-    series = bag.run_series(path, topics, source=source, namespace=namespace)
+    topics = CONTRACT_RUN_TOPICS
+    series = run_series(path, topics, source=source, namespace=namespace)
     return analyze_series(series, window_s, voltage_limit_v, topics), series
 
 

@@ -1,15 +1,16 @@
 """``rwbike bag``: bag utilities. ``rwbike bag info BAG`` validates a bag and describes it.
 
 ``rwbike bag recover BAG`` rebuilds a bag whose recording was killed before it was closed
-(:func:`rwbike_msgs_py.bag_recover.recover_bag`): the damaged file is kept as
+(:func:`rwbike_bag.recover.recover_bag`): the damaged file is kept as
 ``<name>.mcap.damaged``, or the recovered bag goes to ``--output DIR``.
 """
 
 from __future__ import annotations
 
+from rwbike_bag.reader import bag_info
+from rwbike_bag.recover import recover_bag
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_table, print_json
-from rwbike_msgs_py import bag, bag_recover
 
 
 def register(subparsers) -> None:
@@ -44,7 +45,7 @@ def register(subparsers) -> None:
 
 def run_info(args) -> int:
     """``rwbike bag info``: a BagError (invalid bag) becomes exit 2 through the CLI."""
-    info = bag.bag_info(args.bag)
+    info = bag_info(args.bag)
     if args.json:
         print_json(info.as_dict())
         return 0
@@ -64,7 +65,7 @@ def run_info(args) -> int:
 
 def run_recover(args) -> int:
     """``rwbike bag recover``: a file that is not MCAP (BagRecoveryError) becomes exit 2."""
-    report = bag_recover.recover_bag(args.bag, args.output)
+    report = recover_bag(args.bag, args.output)
     if args.json:
         print_json(report.as_dict())
         return 0
