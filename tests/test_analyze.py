@@ -15,18 +15,21 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from rwbike_bag.cdr import StatusSpec
+from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
+from rwbike_bag.series import RunTopics, run_series, write_trajectory_bag
 from rwbike_bringup import cli, plots
-from rwbike_bringup.commands.analyze import analyze_bag, contract_run_topics
+from rwbike_bringup.commands.analyze import analyze_bag
 from rwbike_control import closed_loop
 from rwbike_control.criteria import evaluate
-from rwbike_msgs_py import bag, contract, convert
+from rwbike_msgs_py import contract, convert
 
-TOPICS = contract_run_topics()
+TOPICS = CONTRACT_RUN_TOPICS
 CONTROL_LOOP = 'controller: control loop'
 
 
-def _status(strategy: str, fault: str = '', level: int = 0) -> bag.StatusSpec:
-    return bag.StatusSpec(CONTROL_LOOP, level, 'msg', 'controller',
+def _status(strategy: str, fault: str = '', level: int = 0) -> StatusSpec:
+    return StatusSpec(CONTROL_LOOP, level, 'msg', 'controller',
                           {contract.DIAG_KEY_STRATEGY: strategy, contract.DIAG_KEY_FAULT: fault})
 
 
@@ -41,7 +44,7 @@ def runs(tmp_path_factory):
     for strategy, tilt_deg in (('lqr', 1.0), ('lqr', 3.0), ('lmpc', 3.0)):
         traj = closed_loop.simulate(strategy, closed_loop.initial_state(tilt_deg), 3.0)
         path = tmp_path_factory.mktemp('bags') / f'{strategy}_{tilt_deg:g}deg'
-        bag.write_trajectory_bag(path, TOPICS, traj.t, traj.x, traj.t_control,
+        write_trajectory_bag(path, TOPICS, traj.t, traj.x, traj.t_control,
                                  traj.v_control, diagnostics=DIAGNOSTICS)
         out.append((path.name, traj, path))
     return out
@@ -83,16 +86,16 @@ def test_the_run_starts_at_the_release_of_the_held_bike(tmp_path, capsys, releas
     diagnostics = []
     if release_s is not None:
         release_ns = 1_000_000_000 + int(round(held * 1e9))
-        plant = bag.StatusSpec('plant: simulated plant', 0, 'let go', 'rwbike_sim', {
+        plant = StatusSpec('plant: simulated plant', 0, 'let go', 'rwbike_sim', {
             'report': 'release', contract.DIAG_KEY_RELEASED_AT: convert.exact_s(release_ns)})
-        holding = bag.StatusSpec('plant: simulated plant', 0, 'holding', 'rwbike_sim', {
+        holding = StatusSpec('plant: simulated plant', 0, 'holding', 'rwbike_sim', {
             contract.DIAG_KEY_RELEASED_AT: ''})
         diagnostics = [(0.0, [holding]), (held, [plant])]
         if held:   # the controller before t_0: not armed while the filter calibrates
             diagnostics[1:1] = [(0.0, [_status('none', 'not_ready:imu', 1)]),
                                 (held - 0.5, [_status('lqr')])]
     path = tmp_path / 'held'
-    bag.write_trajectory_bag(path, TOPICS, t, x, tc, vc, diagnostics=diagnostics)
+    write_trajectory_bag(path, TOPICS, t, x, tc, vc, diagnostics=diagnostics)
     report, series = analyze_bag(path)
     direct = evaluate(traj.t, traj.tilt, window_s=3.0).as_dict()
     for key, value in direct.items():
@@ -150,8 +153,8 @@ def test_window_and_source_options(runs, tmp_path, capsys):
         evaluate(traj.t, traj.tilt, window_s=1.0).mae_rad, abs=1e-9)
     # A bag with only the estimate: --source auto falls back to it, --source true refuses.
     estimate = tmp_path / 'estimate'
-    topics = bag.RunTopics(**{**TOPICS.__dict__, 'true_state': contract.ESTIMATE_TOPIC})
-    bag.write_trajectory_bag(estimate, topics, traj.t, traj.x)
+    topics = RunTopics(**{**TOPICS.__dict__, 'true_state': contract.ESTIMATE_TOPIC})
+    write_trajectory_bag(estimate, topics, traj.t, traj.x)
     assert cli.main(['analyze', str(estimate), '--json']) == 0
     report = json.loads(capsys.readouterr().out)
     assert report['tilt_topic'] == '/state/estimate' and report['voltage'] is None
@@ -163,7 +166,7 @@ def test_not_settled_run_reports_inf_as_null(tmp_path, capsys):
     t = np.arange(0, 1.0, 0.01)
     x = np.zeros((t.size, 4))
     x[:, 0] = 0.05 * np.cos(3 * t)  # still swinging at the end
-    bag.write_trajectory_bag(tmp_path / 'swing', TOPICS, t, x)
+    write_trajectory_bag(tmp_path / 'swing', TOPICS, t, x)
     assert cli.main(['analyze', str(tmp_path / 'swing'), '--json']) == 0
     assert json.loads(capsys.readouterr().out)['criteria']['settling_time_s'] is None
     assert cli.main(['analyze', str(tmp_path / 'swing')]) == 0
@@ -210,7 +213,7 @@ def _png_ok(path):
 
 
 def test_figure_has_the_three_panels_and_one_line_per_run(runs):
-    series = [(name, bag.run_series(path, TOPICS)) for name, _, path in runs]
+    series = [(name, run_series(path, TOPICS)) for name, _, path in runs]
     fig = plots.run_figure(series, voltage_limit_v=12.0)
     assert len(fig.axes) == 3
     labels = [name for name, _ in series]

@@ -1,4 +1,5 @@
-"""Core bag I/O (``rwbike_msgs_py.bag``): round trips, outside readers, every bad input.
+"""Core bag I/O (``rwbike_bag``'s writer, reader, qos, cdr and series): round trips, outside
+readers, every bad input.
 
 No ROS graph here: bags are written by the two writers (rosbags' and the streaming MCAP
 writer the recorder uses) and read back with rosbags' AnyReader and the mcap library, as an
@@ -22,17 +23,46 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from rwbike_msgs_py import bag
+from rwbike_bag.cdr import (
+    CLOCK,
+    DIAGNOSTIC_ARRAY,
+    FLOAT64,
+    IMU,
+    JOINT_STATE,
+    StatusSpec,
+    clock_cdr,
+    diagnostics_cdr,
+    float64_cdr,
+    imu_cdr,
+    joint_state_cdr,
+)
+from rwbike_bag.errors import BagError
+from rwbike_bag.qos import make_qos, playback_qos, subscription_qos
+from rwbike_bag.reader import bag_info, read_messages, readable_messages, resolve_topic
+from rwbike_bag.series import (
+    DiagnosticEvent,
+    RunTopics,
+    fault_events,
+    run_series,
+    strategies_seen,
+    strategy_switches,
+    time_at_limit,
+)
+from rwbike_bag.writer import BagWriter, TopicSpec, write_bag
 
 JOINTS = ('tilt_joint', 'reaction_wheel_joint')
-TOPICS = bag.RunTopics(
+#: The modules of rwbike_bag that must work without ROS (everything but the nodes, their
+#: rclpy helpers, the contract's names and the benchmarks).
+PURE_MODULES = ('errors', 'cdr', 'qos', 'metadata', 'writer', 'reader', 'series', 'stats',
+                'playback', 'recover_scan', 'recover')
+TOPICS = RunTopics(
     true_state='state/true', estimate='state/estimate', wheel='wheel/joint_states',
     voltage='motor/voltage_cmd', diagnostics='/diagnostics', clock='/clock',
     tilt_joint=JOINTS[0], wheel_joint=JOINTS[1], diag_key_strategy='strategy',
     diag_key_fault='fault')
-RELIABLE = bag.make_qos('reliable', 'volatile', 10)
-LATCHED = bag.make_qos('reliable', 'transient_local', 1)
-BEST_EFFORT = bag.make_qos('best_effort', 'volatile', 5)
+RELIABLE = make_qos('reliable', 'volatile', 10)
+LATCHED = make_qos('reliable', 'transient_local', 1)
+BEST_EFFORT = make_qos('best_effort', 'volatile', 5)
 
 
 def _records(n: int):
@@ -40,32 +70,32 @@ def _records(n: int):
     out = []
     for i in range(n):
         t = 1_000_000_000 + i * 10_000_000
-        out.append(('/state/true', t, bag.joint_state_cdr(t, JOINTS, (0.01 * i, 0.1 * i),
+        out.append(('/state/true', t, joint_state_cdr(t, JOINTS, (0.01 * i, 0.1 * i),
                                                           (-0.2 * i, 3.0 * i))))
-        out.append(('/motor/voltage_cmd', t + 1, bag.float64_cdr(0.5 * i)))
-    out.append(('/diagnostics', 1_000_000_500, bag.diagnostics_cdr(1_000_000_500, [
-        bag.StatusSpec('ctl', 1, 'warn', 'hw', {'strategy': 'lmpc', 'fault': ''})])))
-    out.append(('/imu/data_raw', 1_000_000_700, bag.imu_cdr(1_000_000_700)))
+        out.append(('/motor/voltage_cmd', t + 1, float64_cdr(0.5 * i)))
+    out.append(('/diagnostics', 1_000_000_500, diagnostics_cdr(1_000_000_500, [
+        StatusSpec('ctl', 1, 'warn', 'hw', {'strategy': 'lmpc', 'fault': ''})])))
+    out.append(('/imu/data_raw', 1_000_000_700, imu_cdr(1_000_000_700)))
     return out
 
 
-SPECS = [bag.TopicSpec('/state/true', bag.JOINT_STATE, (RELIABLE,)),
-         bag.TopicSpec('/motor/voltage_cmd', bag.FLOAT64, (RELIABLE, BEST_EFFORT)),
-         bag.TopicSpec('/diagnostics', bag.DIAGNOSTIC_ARRAY, (LATCHED,)),
-         bag.TopicSpec('/imu/data_raw', bag.IMU, ())]
+SPECS = [TopicSpec('/state/true', JOINT_STATE, (RELIABLE,)),
+         TopicSpec('/motor/voltage_cmd', FLOAT64, (RELIABLE, BEST_EFFORT)),
+         TopicSpec('/diagnostics', DIAGNOSTIC_ARRAY, (LATCHED,)),
+         TopicSpec('/imu/data_raw', IMU, ())]
 
 
 def _write_with_rosbags(path, specs, records):
-    return bag.write_bag(path, specs, records)
+    return write_bag(path, specs, records)
 
 
 def _write_streaming(path, specs, records, compression='none'):
-    with bag.BagWriter(path, compression=compression) as writer:
+    with BagWriter(path, compression=compression) as writer:
         for spec in specs:
             writer.add_topic(spec.name, spec.msgtype, spec.offered_qos_profiles)
         for topic, t, data in records:
             writer.write(topic, t, data)
-    return bag.bag_info(path)
+    return bag_info(path)
 
 
 def _write_streaming_lz4(path, specs, records):
@@ -84,9 +114,9 @@ def test_round_trip_keeps_bytes_times_and_order(tmp_path, write):
     records = _records(20)
     info = write(tmp_path / 'run', SPECS, records)
     assert info.message_count == len(records)
-    got = [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(tmp_path / 'run')]
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(tmp_path / 'run')]
     assert got == sorted(records, key=lambda r: r[1])
-    decoded = [m.message for m in bag.read_messages(tmp_path / 'run', ['/state/true'],
+    decoded = [m.message for m in read_messages(tmp_path / 'run', ['/state/true'],
                                                     decode=True)]
     assert [float(m.position[0]) for m in decoded] == pytest.approx([0.01 * i for i in
                                                                      range(20)])
@@ -152,8 +182,9 @@ def test_schemas_are_the_jazzy_definitions(tmp_path, write):
             assert list(msg.name) == list(JOINTS)
 
 
-def test_bag_module_does_not_import_rclpy():
-    code = ('import sys, rwbike_msgs_py.bag as b; b.jazzy_typestore(); '
+@pytest.mark.parametrize('module', PURE_MODULES)
+def test_bag_core_modules_do_not_import_rclpy(module):
+    code = (f'import sys, rwbike_bag.{module}; '
             'sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0
 
@@ -166,13 +197,13 @@ def test_bag_module_does_not_import_rclpy():
 def test_property_series_round_trip(tmp_path_factory, tilts, gaps, streaming):
     """Any tilt sequence with increasing stamps comes back exactly, on the same times."""
     stamps = list(np.cumsum([5] + gaps[:len(tilts) - 1]))
-    records = [('/state/true', int(t), bag.joint_state_cdr(int(t), JOINTS, (v, 0.0),
+    records = [('/state/true', int(t), joint_state_cdr(int(t), JOINTS, (v, 0.0),
                                                           (0.0, 2 * v)))
                for t, v in zip(stamps, tilts)]
     path = tmp_path_factory.mktemp('prop') / 'run'
-    spec = [bag.TopicSpec('/state/true', bag.JOINT_STATE, (RELIABLE,))]
+    spec = [TopicSpec('/state/true', JOINT_STATE, (RELIABLE,))]
     (_write_streaming if streaming else _write_with_rosbags)(path, spec, records)
-    series = bag.run_series(path, TOPICS)
+    series = run_series(path, TOPICS)
     assert series.tilt_rad.tolist() == tilts
     assert series.wheel_speed_rad_s.tolist() == [2 * v for v in tilts]
     assert series.t_tilt_s.tolist() == [(t - stamps[0]) / 1e9 for t in stamps]
@@ -190,35 +221,35 @@ class _FakeClock:
 
 def _messages_in_partial_file(path: Path) -> int:
     """Messages a reader finds in an unclosed MCAP file (it stops at the cut)."""
-    return sum(bag.readable_messages(path).values())
+    return sum(readable_messages(path).values())
 
 
 def test_streaming_writer_flushes_a_chunk_by_time(tmp_path):
     clock = _FakeClock()
-    writer = bag.BagWriter(tmp_path / 'run', max_chunk_duration_s=1.0, monotonic=clock)
-    writer.add_topic('/motor/voltage_cmd', bag.FLOAT64, (RELIABLE,))
+    writer = BagWriter(tmp_path / 'run', max_chunk_duration_s=1.0, monotonic=clock)
+    writer.add_topic('/motor/voltage_cmd', FLOAT64, (RELIABLE,))
     for i in range(5):
-        writer.write('/motor/voltage_cmd', 1000 + i, bag.float64_cdr(i))
+        writer.write('/motor/voltage_cmd', 1000 + i, float64_cdr(i))
     assert writer.pending == 5 and _messages_in_partial_file(writer.file) == 0
     assert not writer.flush_if_due()  # not yet due
     clock.t = 1.0
     assert writer.flush_if_due()
     assert writer.pending == 0 and _messages_in_partial_file(writer.file) == 5
     clock.t = 1.5
-    writer.write('/motor/voltage_cmd', 2000, bag.float64_cdr(9.0))
+    writer.write('/motor/voltage_cmd', 2000, float64_cdr(9.0))
     assert _messages_in_partial_file(writer.file) == 5
     clock.t = 2.0
-    writer.write('/motor/voltage_cmd', 2001, bag.float64_cdr(9.5))  # a write past due flushes
+    writer.write('/motor/voltage_cmd', 2001, float64_cdr(9.5))  # a write past due flushes
     assert _messages_in_partial_file(writer.file) == 7
     writer.close()
-    assert bag.bag_info(tmp_path / 'run').message_count == 7
+    assert bag_info(tmp_path / 'run').message_count == 7
 
 
 def test_streaming_writer_closes_a_chunk_by_size(tmp_path):
-    writer = bag.BagWriter(tmp_path / 'run', chunk_size_bytes=4096, monotonic=_FakeClock())
-    writer.add_topic('/imu/data_raw', bag.IMU)
+    writer = BagWriter(tmp_path / 'run', chunk_size_bytes=4096, monotonic=_FakeClock())
+    writer.add_topic('/imu/data_raw', IMU)
     for i in range(100):  # ~300 bytes each: several chunks without any time passing
-        writer.write('/imu/data_raw', 1000 + i, bag.imu_cdr(1000 + i))
+        writer.write('/imu/data_raw', 1000 + i, imu_cdr(1000 + i))
     assert _messages_in_partial_file(writer.file) >= 80
     writer.close()
     with open(writer.file, 'rb') as f:
@@ -228,14 +259,14 @@ def test_streaming_writer_closes_a_chunk_by_size(tmp_path):
 # --- QoS adaptation ----------------------------------------------------------------------------
 
 qos_lists = st.lists(st.builds(
-    bag.make_qos, st.sampled_from(['reliable', 'best_effort']),
+    make_qos, st.sampled_from(['reliable', 'best_effort']),
     st.sampled_from(['volatile', 'transient_local']), st.integers(0, 100),
     st.sampled_from(['keep_last', 'keep_all', 'unknown'])), max_size=6)
 
 
 @given(qos_lists)
 def test_property_subscription_matches_every_publisher(offered):
-    sub = bag.subscription_qos(offered, depth=50)
+    sub = subscription_qos(offered, depth=50)
     for pub in offered:  # DDS matching rules for reliability and durability
         assert not (sub.reliability == QosReliability.RELIABLE
                     and pub.reliability == QosReliability.BEST_EFFORT)
@@ -248,7 +279,7 @@ def test_property_subscription_matches_every_publisher(offered):
 
 @given(qos_lists)
 def test_property_playback_serves_what_was_offered(offered):
-    pub = bag.playback_qos(offered)
+    pub = playback_qos(offered)
     if any(q.reliability == QosReliability.RELIABLE for q in offered) or not offered:
         assert pub.reliability == QosReliability.RELIABLE
     if any(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered):
@@ -262,8 +293,8 @@ def test_property_playback_serves_what_was_offered(offered):
     ({'depth': -1}, 'depth must be an integer >= 0'),
 ])
 def test_make_qos_rejects_bad_policies(kwargs, match):
-    with pytest.raises(bag.BagError, match=match):
-        bag.make_qos(**kwargs)
+    with pytest.raises(BagError, match=match):
+        make_qos(**kwargs)
 
 
 # --- bad input ---------------------------------------------------------------------------------
@@ -275,7 +306,7 @@ def _records_on(specs, n):
 
 def _good_bag(tmp_path, name='run'):
     path = tmp_path / name
-    bag.write_bag(path, SPECS[:2], _records_on(SPECS[:2], 5))
+    write_bag(path, SPECS[:2], _records_on(SPECS[:2], 5))
     return path
 
 
@@ -296,7 +327,7 @@ def _case_killed(tmp_path):
 
 def _case_empty_bag(tmp_path):
     path = tmp_path / 'empty'
-    bag.write_bag(path, SPECS[:1], [])
+    write_bag(path, SPECS[:1], [])
     return path, 'holds no messages'
 
 
@@ -371,41 +402,41 @@ BAD_BAGS = [_case_missing, _case_not_a_bag, _case_killed, _case_empty_bag, _case
 @pytest.mark.parametrize('case', BAD_BAGS, ids=[c.__name__[6:] for c in BAD_BAGS])
 def test_bad_bag_is_a_clear_error(tmp_path, case):
     path, match = case(tmp_path)
-    with pytest.raises(bag.BagError, match=match) as err:
-        bag.bag_info(path)
+    with pytest.raises(BagError, match=match) as err:
+        bag_info(path)
     assert str(path) in str(err.value)
     assert isinstance(err.value, ValueError)
 
 
 def test_topic_with_no_messages_and_unknown_topic(tmp_path):
     path = tmp_path / 'run'
-    specs = SPECS[:2] + [bag.TopicSpec('/state/estimate', bag.JOINT_STATE, (RELIABLE,))]
-    bag.write_bag(path, specs, _records_on(specs, 3))
-    with pytest.raises(bag.BagError, match="topic '/state/estimate' has no messages"):
-        list(bag.read_messages(path, ['/state/estimate']))
-    with pytest.raises(bag.BagError, match="has no topic '/nope'"):
-        list(bag.read_messages(path, ['/nope']))
-    with pytest.raises(bag.BagError, match="topic '/state/estimate' has no messages"):
-        bag.run_series(path, TOPICS, source='estimate')
+    specs = SPECS[:2] + [TopicSpec('/state/estimate', JOINT_STATE, (RELIABLE,))]
+    write_bag(path, specs, _records_on(specs, 3))
+    with pytest.raises(BagError, match="topic '/state/estimate' has no messages"):
+        list(read_messages(path, ['/state/estimate']))
+    with pytest.raises(BagError, match="has no topic '/nope'"):
+        list(read_messages(path, ['/nope']))
+    with pytest.raises(BagError, match="topic '/state/estimate' has no messages"):
+        run_series(path, TOPICS, source='estimate')
 
 
 def test_unknown_message_type_is_refused_when_writing(tmp_path):
-    with pytest.raises(bag.BagError, match="'rwbike_test/msg/Nothing' is not defined in ROS 2"):
-        bag.write_bag(tmp_path / 'a', [bag.TopicSpec('/x', 'rwbike_test/msg/Nothing')], [])
-    writer = bag.BagWriter(tmp_path / 'b')
-    with pytest.raises(bag.BagError, match='is not defined in ROS 2 Jazzy'):
+    with pytest.raises(BagError, match="'rwbike_test/msg/Nothing' is not defined in ROS 2"):
+        write_bag(tmp_path / 'a', [TopicSpec('/x', 'rwbike_test/msg/Nothing')], [])
+    writer = BagWriter(tmp_path / 'b')
+    with pytest.raises(BagError, match='is not defined in ROS 2 Jazzy'):
         writer.add_topic('/x', 'rwbike_test/msg/Nothing')
     writer.close()
 
 
 @pytest.mark.parametrize('records, match', [
     ([('/undeclared', 5, b'')], "record on topic '/undeclared', which is not declared"),
-    ([('/motor/voltage_cmd', -1, bag.float64_cdr(1.0))], 'log time must be >= 0'),
-    ([('/motor/voltage_cmd', 1.5, bag.float64_cdr(1.0))], 'log time must be integer'),
+    ([('/motor/voltage_cmd', -1, float64_cdr(1.0))], 'log time must be >= 0'),
+    ([('/motor/voltage_cmd', 1.5, float64_cdr(1.0))], 'log time must be integer'),
 ])
 def test_write_bag_rejects_bad_records_and_leaves_nothing(tmp_path, records, match):
-    with pytest.raises(bag.BagError, match=match):
-        bag.write_bag(tmp_path / 'run', SPECS[1:2], records)
+    with pytest.raises(BagError, match=match):
+        write_bag(tmp_path / 'run', SPECS[1:2], records)
     assert not (tmp_path / 'run').exists()
 
 
@@ -415,18 +446,18 @@ def test_existing_output_needs_overwrite(tmp_path, make):
 
     def create(**kw):
         if make == 'write_bag':
-            return bag.write_bag(path, SPECS[:2], _records_on(SPECS[:2], 1), **kw)
-        writer = bag.BagWriter(path, **kw)
-        writer.add_topic('/state/true', bag.JOINT_STATE)
-        writer.write('/state/true', 7, bag.joint_state_cdr(7, JOINTS, (0, 0), (0, 0)))
+            return write_bag(path, SPECS[:2], _records_on(SPECS[:2], 1), **kw)
+        writer = BagWriter(path, **kw)
+        writer.add_topic('/state/true', JOINT_STATE)
+        writer.write('/state/true', 7, joint_state_cdr(7, JOINTS, (0, 0), (0, 0)))
         writer.close()
 
-    with pytest.raises(bag.BagError, match='exists already; pass overwrite'):
+    with pytest.raises(BagError, match='exists already; pass overwrite'):
         create()
     create(overwrite=True)
-    assert bag.bag_info(path).message_count in (2, 1)
+    assert bag_info(path).message_count in (2, 1)
     (path / 'notes.txt').write_text('mine')
-    with pytest.raises(bag.BagError, match=r'holds files that are not part of a bag \(notes'):
+    with pytest.raises(BagError, match=r'holds files that are not part of a bag \(notes'):
         create(overwrite=True)
     assert (path / 'notes.txt').exists()
 
@@ -438,24 +469,24 @@ def test_existing_output_needs_overwrite(tmp_path, make):
     ({'compression': 'zip'}, 'compression must be one of'),
 ])
 def test_streaming_writer_rejects_bad_settings(tmp_path, kwargs, match):
-    with pytest.raises(bag.BagError, match=match):
-        bag.BagWriter(tmp_path / 'run', **kwargs)
+    with pytest.raises(BagError, match=match):
+        BagWriter(tmp_path / 'run', **kwargs)
     assert not (tmp_path / 'run').exists()
 
 
 def test_streaming_writer_rejects_misuse(tmp_path):
-    writer = bag.BagWriter(tmp_path / 'run')
-    writer.add_topic('/a', bag.FLOAT64)
-    with pytest.raises(bag.BagError, match="topic '/a' is declared already"):
-        writer.add_topic('/a', bag.FLOAT64)
-    with pytest.raises(bag.BagError, match="topic '/b' is not declared"):
+    writer = BagWriter(tmp_path / 'run')
+    writer.add_topic('/a', FLOAT64)
+    with pytest.raises(BagError, match="topic '/a' is declared already"):
+        writer.add_topic('/a', FLOAT64)
+    with pytest.raises(BagError, match="topic '/b' is not declared"):
         writer.write('/b', 1, b'')
-    with pytest.raises(bag.BagError, match='fully qualified'):
-        writer.add_topic('relative', bag.FLOAT64)
-    writer.write('/a', 1, bag.float64_cdr(1.0))
+    with pytest.raises(BagError, match='fully qualified'):
+        writer.add_topic('relative', FLOAT64)
+    writer.write('/a', 1, float64_cdr(1.0))
     writer.close()
-    with pytest.raises(bag.BagError, match='is closed'):
-        writer.write('/a', 2, bag.float64_cdr(1.0))
+    with pytest.raises(BagError, match='is closed'):
+        writer.write('/a', 2, float64_cdr(1.0))
 
 
 # --- a run as time series ----------------------------------------------------------------------
@@ -467,50 +498,50 @@ def test_unstamped_voltage_takes_the_clock_of_its_log_time(tmp_path):
     for k in range(5):
         wall = wall0 + k * 3_000_000  # lockstep: faster than real time
         sim = sim0 + k * 10_000_000
-        records += [('/state/true', wall, bag.joint_state_cdr(sim, JOINTS, (0.1, 0), (0, 0))),
-                    ('/clock', wall + 1, bag.clock_cdr(sim)),
-                    ('/motor/voltage_cmd', wall + 2, bag.float64_cdr(float(k)))]
-    specs = [bag.TopicSpec('/state/true', bag.JOINT_STATE), bag.TopicSpec('/clock', bag.CLOCK),
-             bag.TopicSpec('/motor/voltage_cmd', bag.FLOAT64)]
-    bag.write_bag(tmp_path / 'run', specs, records)
-    series = bag.run_series(tmp_path / 'run', TOPICS)
+        records += [('/state/true', wall, joint_state_cdr(sim, JOINTS, (0.1, 0), (0, 0))),
+                    ('/clock', wall + 1, clock_cdr(sim)),
+                    ('/motor/voltage_cmd', wall + 2, float64_cdr(float(k)))]
+    specs = [TopicSpec('/state/true', JOINT_STATE), TopicSpec('/clock', CLOCK),
+             TopicSpec('/motor/voltage_cmd', FLOAT64)]
+    write_bag(tmp_path / 'run', specs, records)
+    series = run_series(tmp_path / 'run', TOPICS)
     assert series.t_tilt_s.tolist() == pytest.approx([0.0, 0.01, 0.02, 0.03, 0.04])
     assert series.t_voltage_s.tolist() == pytest.approx([0.0, 0.01, 0.02, 0.03, 0.04])
     assert series.voltage_v.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
 
 
 def test_duplicate_stamps_keep_the_first_and_estimate_is_the_fallback(tmp_path):
-    records = [('/bike/state/estimate', t, bag.joint_state_cdr(s, JOINTS, (v, 0), (0, 0)))
+    records = [('/bike/state/estimate', t, joint_state_cdr(s, JOINTS, (v, 0), (0, 0)))
                for t, s, v in [(10, 100, 0.3), (11, 100, 0.9), (12, 200, 0.2)]]
-    bag.write_bag(tmp_path / 'run', [bag.TopicSpec('/bike/state/estimate', bag.JOINT_STATE)],
+    write_bag(tmp_path / 'run', [TopicSpec('/bike/state/estimate', JOINT_STATE)],
                   records)
-    series = bag.run_series(tmp_path / 'run', TOPICS)
+    series = run_series(tmp_path / 'run', TOPICS)
     assert series.tilt_topic == '/bike/state/estimate'
     assert series.tilt_rad.tolist() == [0.3, 0.2]
     assert series.duplicate_stamps == 1
     assert series.t_wheel_s.size == 2
-    with pytest.raises(bag.BagError, match="has no topic 'state/true'"):
-        bag.run_series(tmp_path / 'run', TOPICS, source='true')
-    with pytest.raises(bag.BagError, match="source must be 'auto'"):
-        bag.run_series(tmp_path / 'run', TOPICS, source='guess')
+    with pytest.raises(BagError, match="has no topic 'state/true'"):
+        run_series(tmp_path / 'run', TOPICS, source='true')
+    with pytest.raises(BagError, match="source must be 'auto'"):
+        run_series(tmp_path / 'run', TOPICS, source='guess')
 
 
 def test_state_without_the_tilt_joint_is_refused(tmp_path):
-    records = [('/state/true', 5, bag.joint_state_cdr(5, ['other'], (0.0,), (0.0,)))]
-    bag.write_bag(tmp_path / 'run', [bag.TopicSpec('/state/true', bag.JOINT_STATE)], records)
-    with pytest.raises(bag.BagError, match="has no joint 'tilt_joint'"):
-        bag.run_series(tmp_path / 'run', TOPICS)
+    records = [('/state/true', 5, joint_state_cdr(5, ['other'], (0.0,), (0.0,)))]
+    write_bag(tmp_path / 'run', [TopicSpec('/state/true', JOINT_STATE)], records)
+    with pytest.raises(BagError, match="has no joint 'tilt_joint'"):
+        run_series(tmp_path / 'run', TOPICS)
 
 
 def test_resolve_topic_with_several_robots(tmp_path):
-    specs = [bag.TopicSpec(f'/{ns}/state/true', bag.JOINT_STATE) for ns in ('a', 'b')]
-    records = [(s.name, 1, bag.joint_state_cdr(1, JOINTS, (0, 0), (0, 0))) for s in specs]
-    info = bag.write_bag(tmp_path / 'run', specs, records)
-    with pytest.raises(bag.BagError, match='several topics named'):
-        bag.resolve_topic(info, 'state/true')
-    assert bag.resolve_topic(info, 'state/true', namespace='/b') == '/b/state/true'
-    assert bag.resolve_topic(info, '/a/state/true') == '/a/state/true'
-    assert bag.resolve_topic(info, 'state/estimate', required=False) is None
+    specs = [TopicSpec(f'/{ns}/state/true', JOINT_STATE) for ns in ('a', 'b')]
+    records = [(s.name, 1, joint_state_cdr(1, JOINTS, (0, 0), (0, 0))) for s in specs]
+    info = write_bag(tmp_path / 'run', specs, records)
+    with pytest.raises(BagError, match='several topics named'):
+        resolve_topic(info, 'state/true')
+    assert resolve_topic(info, 'state/true', namespace='/b') == '/b/state/true'
+    assert resolve_topic(info, '/a/state/true') == '/a/state/true'
+    assert resolve_topic(info, 'state/estimate', required=False) is None
 
 
 @pytest.mark.parametrize('t, v, limit, expected', [
@@ -520,24 +551,24 @@ def test_resolve_topic_with_several_robots(tmp_path):
     ([], [], 12.0, 0.0),
 ])
 def test_time_at_limit(t, v, limit, expected):
-    assert bag.time_at_limit(t, v, limit) == pytest.approx(expected)
+    assert time_at_limit(t, v, limit) == pytest.approx(expected)
 
 
 def test_time_at_limit_rejects_bad_limit():
-    with pytest.raises(bag.BagError, match='voltage_limit_v must be a finite number > 0'):
-        bag.time_at_limit([0.0], [1.0], 0.0)
+    with pytest.raises(BagError, match='voltage_limit_v must be a finite number > 0'):
+        time_at_limit([0.0], [1.0], 0.0)
 
 
 def test_switches_and_faults_from_events():
     def event(t, strategy, fault, name='ctl'):
-        return bag.DiagnosticEvent(t, name, 0, '', {'strategy': strategy, 'fault': fault})
+        return DiagnosticEvent(t, name, 0, '', {'strategy': strategy, 'fault': fault})
 
     events = [event(0.0, 'lqr', ''), event(1.0, 'lqr', 'none'), event(2.0, 'nmpc', ''),
               event(2.5, 'nmpc', 'solver_failure'), event(3.0, 'nmpc', 'solver_failure'),
               event(3.5, 'lmpc', 'stale_input'), event(4.0, 'lqr', '', name='other')]
-    assert bag.strategy_switches(events, 'strategy') == [
+    assert strategy_switches(events, 'strategy') == [
         {'t_s': 2.0, 'name': 'ctl', 'from': 'lqr', 'to': 'nmpc'},
         {'t_s': 3.5, 'name': 'ctl', 'from': 'nmpc', 'to': 'lmpc'}]
-    assert [(f['t_s'], f['fault']) for f in bag.fault_events(events, 'fault')] == [
+    assert [(f['t_s'], f['fault']) for f in fault_events(events, 'fault')] == [
         (2.5, 'solver_failure'), (3.5, 'stale_input')]
-    assert bag.strategies_seen(events, 'strategy') == ['lqr', 'nmpc', 'lmpc']
+    assert strategies_seen(events, 'strategy') == ['lqr', 'nmpc', 'lmpc']

@@ -1,4 +1,4 @@
-"""Tests of ``rwbike bag recover`` (rwbike_msgs_py.bag_recover): bags left unclosed by a
+"""Tests of ``rwbike bag recover`` (rwbike_bag.recover): bags left unclosed by a
 killed recorder, truncated or corrupted, are rebuilt and read back with rosbags' AnyReader
 and the mcap reader, as an outside tool would.
 """
@@ -19,14 +19,23 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
 
-from rwbike_msgs_py import bag
-from rwbike_msgs_py.bag_recover import (
-    DAMAGED_SUFFIX,
-    BagRecoveryError,
-    recover_bag,
-    scan_mcap,
+from rwbike_bag.cdr import (
+    FLOAT64,
+    JOINT_STATE,
+    float64_cdr,
+    jazzy_typestore,
+    joint_state_cdr,
+    message_definition,
 )
+from rwbike_bag.errors import BagError
+from rwbike_bag.qos import make_qos
+from rwbike_bag.reader import bag_info
+from rwbike_bag.recover import DAMAGED_SUFFIX, recover_bag
+from rwbike_bag.recover_scan import BagRecoveryError, scan_mcap
+from rwbike_bag.writer import BagWriter
+from rwbike_msgs_py import contract, convert
 
 STATE = '/state/true'
 VOLTAGE = '/motor/voltage_cmd'
@@ -37,32 +46,32 @@ DT_NS = 10_000_000
 
 def state_cdr(k: int) -> bytes:
     t = T0_NS + k * DT_NS
-    return bag.joint_state_cdr(t, JOINTS, (0.001 * k, 0.1 * k), (0.0, 1.0))
+    return joint_state_cdr(t, JOINTS, (0.001 * k, 0.1 * k), (0.0, 1.0))
 
 
 def write_bag_in_chunks(path: Path, chunks: int, per_chunk: int, pending: int = 0,
-                        compression: str = 'none') -> bag.BagWriter:
+                        compression: str = 'none') -> BagWriter:
     """A BagWriter bag with ``chunks`` flushed chunks and ``pending`` unflushed messages.
 
     Each step writes one state and one voltage message; the writer is returned open.
     """
-    writer = bag.BagWriter(path, max_chunk_duration_s=3600.0, compression=compression)
-    writer.add_topic(STATE, bag.JOINT_STATE, [bag.make_qos()])
-    writer.add_topic(VOLTAGE, bag.FLOAT64, [bag.make_qos('best_effort', depth=1)])
+    writer = BagWriter(path, max_chunk_duration_s=3600.0, compression=compression)
+    writer.add_topic(STATE, JOINT_STATE, [make_qos()])
+    writer.add_topic(VOLTAGE, FLOAT64, [make_qos('best_effort', depth=1)])
     k = 0
     for c in range(chunks + 1):
         n = per_chunk if c < chunks else pending
         for _ in range(n):
             t = T0_NS + k * DT_NS
             writer.write(STATE, t, state_cdr(k))
-            writer.write(VOLTAGE, t, bag.float64_cdr(0.5 * k))
+            writer.write(VOLTAGE, t, float64_cdr(0.5 * k))
             k += 1
         if c < chunks:
             writer.flush()
     return writer
 
 
-def unclosed_copy(writer: bag.BagWriter, dest: Path) -> Path:
+def unclosed_copy(writer: BagWriter, dest: Path) -> Path:
     """The bag directory as a kill would leave it now (the writer is still open)."""
     shutil.copytree(writer.path, dest)
     return dest
@@ -79,7 +88,7 @@ def mcap_messages(path: Path) -> list[tuple[str, int, bytes]]:
 def anyreader_messages(path: Path) -> list[tuple[str, int, bytes]]:
     """(topic, log time, data) of every message, read with rosbags' AnyReader (decoded)."""
     out = []
-    with AnyReader([path], default_typestore=bag.jazzy_typestore()) as reader:
+    with AnyReader([path], default_typestore=jazzy_typestore()) as reader:
         for conn, t, data in reader.messages():
             reader.deserialize(data, conn.msgtype)   # every message decodes
             out.append((conn.topic, t, bytes(data)))
@@ -118,8 +127,8 @@ def test_unclosed_bag_is_recovered_with_every_flushed_message(tmp_path, compress
     reference = mcap_messages(writer.file)
     original_bytes = (damaged / 'live_0.mcap').read_bytes()
     (damaged / 'live_0.mcap').rename(damaged / 'run_0.mcap')
-    with pytest.raises(bag.BagError, match='no metadata.yaml'):
-        bag.bag_info(damaged)
+    with pytest.raises(BagError, match='no metadata.yaml'):
+        bag_info(damaged)
 
     report = recover_bag(damaged)
 
@@ -133,11 +142,11 @@ def test_unclosed_bag_is_recovered_with_every_flushed_message(tmp_path, compress
     expected = reference[:120]
     assert mcap_messages(damaged / 'run_0.mcap') == expected
     assert sorted(anyreader_messages(damaged)) == sorted(expected)
-    info = bag.bag_info(damaged)   # metadata.yaml agrees with the MCAP summary
+    info = bag_info(damaged)   # metadata.yaml agrees with the MCAP summary
     assert {t: i.message_count for t, i in info.topics.items()} == {STATE: 60, VOLTAGE: 60}
-    assert info.topics[VOLTAGE].offered_qos_profiles == (bag.make_qos('best_effort',
+    assert info.topics[VOLTAGE].offered_qos_profiles == (make_qos('best_effort',
                                                                       depth=1),)
-    assert info.topics[STATE].type_hash == bag.message_definition(bag.JOINT_STATE)[1]
+    assert info.topics[STATE].type_hash == message_definition(JOINT_STATE)[1]
     # Compression and chunk boundaries are kept.
     chunks = chunk_indexes(damaged / 'run_0.mcap')
     assert len(chunks) == 3
@@ -164,7 +173,7 @@ def test_unclosed_bag_with_only_the_header(tmp_path, closed_bag):
     report = recover_bag(tmp_path / 'bare')
     assert report.message_count == 0 and report.lost == ()
     assert mcap_messages(target) == []
-    with AnyReader([tmp_path / 'bare'], default_typestore=bag.jazzy_typestore()) as reader:
+    with AnyReader([tmp_path / 'bare'], default_typestore=jazzy_typestore()) as reader:
         assert reader.message_count == 0
 
 
@@ -200,7 +209,7 @@ def test_truncated_last_chunk_is_dropped_and_reported(tmp_path, closed_bag, wher
             assert (part.start_ns, part.end_ns) == (last.message_start_time,
                                                     last.message_end_time)
     assert sorted(anyreader_messages(tmp_path / 'cut')) == sorted(kept)
-    bag.bag_info(tmp_path / 'cut')
+    bag_info(tmp_path / 'cut')
 
 
 def test_corrupt_chunk_in_the_middle_is_dropped(tmp_path, closed_bag):
@@ -232,13 +241,13 @@ def test_zstd_file_from_the_mcap_writer(tmp_path):
     stream = open(path, 'wb')
     writer = McapWriter(stream, compression=CompressionType.ZSTD)
     writer.start(profile='ros2', library='test')
-    msgdef, _ = bag.message_definition(bag.FLOAT64)
-    schema = writer.register_schema(bag.FLOAT64, 'ros2msg', msgdef.encode())
+    msgdef, _ = message_definition(FLOAT64)
+    schema = writer.register_schema(FLOAT64, 'ros2msg', msgdef.encode())
     channel = writer.register_channel(VOLTAGE, 'cdr', schema,
                                       {'offered_qos_profiles': ''})   # no hash: computed
     expected = []
     for k in range(30):
-        data = bag.float64_cdr(float(k))
+        data = float64_cdr(float(k))
         writer.add_message(channel, T0_NS + k * DT_NS, data, T0_NS + k * DT_NS)
         expected.append((VOLTAGE, T0_NS + k * DT_NS, data))
         if k % 10 == 9:
@@ -251,8 +260,8 @@ def test_zstd_file_from_the_mcap_writer(tmp_path):
     assert mcap_messages(path) == expected
     assert anyreader_messages(bag_dir) == expected
     assert {c.compression for c in chunk_indexes(path)} == {'zstd'}
-    info = bag.bag_info(bag_dir)
-    assert info.topics[VOLTAGE].type_hash == bag.message_definition(bag.FLOAT64)[1]
+    info = bag_info(bag_dir)
+    assert info.topics[VOLTAGE].type_hash == message_definition(FLOAT64)[1]
     stream.close()
 
 
@@ -287,7 +296,7 @@ def test_output_directory_leaves_the_original_untouched(tmp_path):
     assert {p.name: p.read_bytes() for p in damaged.iterdir()} == before
     assert report.output == tmp_path / 'fixed'
     assert len(anyreader_messages(tmp_path / 'fixed')) == 40
-    bag.bag_info(tmp_path / 'fixed')
+    bag_info(tmp_path / 'fixed')
     with pytest.raises(BagRecoveryError, match='not an empty directory'):
         recover_bag(damaged, tmp_path / 'fixed')
 
@@ -388,13 +397,9 @@ def test_cli_refuses_a_file_that_is_not_mcap(tmp_path):
 # --- a real recorder, killed ----------------------------------------------------------------
 
 def test_sigkilled_recorder_bag_is_recovered(tmp_path, processes, ros_node):
-    from sensor_msgs.msg import JointState
-
-    from rwbike_msgs_py import contract, convert
-
     topic = '/recover_test/state'
     out_dir = tmp_path / 'killed'
-    recorder = processes.start('rwbike_msgs_py', 'record', '-o', str(out_dir),
+    recorder = processes.start('rwbike_bag', 'record', '-o', str(out_dir),
                                '--max-chunk-duration', '0.2', '--discovery-interval', '0.1',
                                topic)
     pub = ros_node.node.create_publisher(JointState, topic, contract.STREAM_QOS)
@@ -431,8 +436,8 @@ def test_sigkilled_recorder_bag_is_recovered(tmp_path, processes, ros_node):
     assert report.message_count == len(kept) >= on_disk > 0
     assert report.lost == () or report.lost[0].reason == 'truncated'
     # The kept messages are the first ones published, none missing in between.
-    store = bag.jazzy_typestore()
-    wheel_angles = [store.deserialize_cdr(data, bag.JOINT_STATE).position[1]
+    store = jazzy_typestore()
+    wheel_angles = [store.deserialize_cdr(data, JOINT_STATE).position[1]
                     for _, _, data in kept]
     assert wheel_angles == [float(k) for k in range(len(kept))]
     assert len(kept) <= published

@@ -24,8 +24,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
+from rwbike_bag.reader import read_messages
 from rwbike_bringup.commands.analyze import analyze_bag
-from rwbike_msgs_py import bag, contract, convert
+from rwbike_msgs_py import contract, convert
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
 pytestmark = pytest.mark.system
@@ -176,7 +177,7 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
 def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, ros_node,
                                                                      tmp_path):
     out = tmp_path / 'run'
-    recorder = processes.start('rwbike_msgs_py', 'record', '-o', str(out), '--all',
+    recorder = processes.start('rwbike_bag', 'record', '-o', str(out), '--all',
                                '--discovery-interval', '0.2')
     watch = Watch(ros_node)
     controller = start(processes, 'controller', 'ideal')
@@ -189,7 +190,7 @@ def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, 
                         timeout=RUN_WAIT_S, what='3 s after the release')
     for proc in (plant, controller, recorder):
         assert processes.stop(proc) == 0, processes.dump_logs()
-    truth = [m for m in bag.read_messages(out, ['/' + contract.TRUE_STATE_TOPIC], decode=True)]
+    truth = [m for m in read_messages(out, ['/' + contract.TRUE_STATE_TOPIC], decode=True)]
     first = truth[0].message
     # The first sample in the bag is the held bike at its initial state, wheel at rest.
     assert list(first.position) == [TILT0, 0.0] and list(first.velocity) == [0.0, 0.0]

@@ -20,9 +20,9 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from rwbike_bag.reader import bag_info
 from rwbike_bringup import study
 from rwbike_bringup.cli import main as rwbike_main
-from rwbike_msgs_py import bag
 
 WORKSPACE = Path(__file__).resolve().parents[1]
 REFERENCE = WORKSPACE / 'bags' / 'reference'
@@ -134,7 +134,7 @@ def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
     else:  # the plant's start condition of IMU runs counts their subscribers: not recorded
         assert not {'/imu/data_raw', '/wheel/joint_states', '/imu/data'} & set(counts)
     assert counts['/state/estimate'] >= PERIODS
-    info = bag.bag_info(folder / run)
+    info = bag_info(folder / run)
     assert info.message_count == sum(counts.values())
     entry = next(r for r in results['runs'] if r['name'] == run)
     assert entry['bag'] == run and entry['outcome'] in ('settled', 'upright', 'fell')

@@ -9,24 +9,24 @@ learn the bias on the moving bike.
 """
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from rwbike_bag.reader import read_messages
+from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
+from rwbike_bag.series import run_series
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
 from rwbike_imu.kalman import KalmanConfig, TiltKalmanFilter
-from rwbike_msgs_py import bag, contract
+from rwbike_msgs_py import contract
 from rwbike_plant import model, sensors
 
 REFERENCE = Path(__file__).resolve().parent.parent / 'bags' / 'reference'
 BAGS = sorted(p.name for p in REFERENCE.glob('*-ideal-*deg'))
-TOPICS = bag.RunTopics(
-    true_state=contract.TRUE_STATE_TOPIC, estimate=contract.ESTIMATE_TOPIC,
-    wheel=contract.WHEEL_TOPIC, voltage=contract.VOLTAGE_TOPIC,
-    diagnostics=contract.DIAGNOSTICS_TOPIC, clock=contract.CLOCK_TOPIC,
-    tilt_joint=contract.TILT_JOINT, wheel_joint=contract.WHEEL_JOINT,
-    diag_key_strategy=contract.DIAG_KEY_STRATEGY, diag_key_fault=contract.DIAG_KEY_FAULT)
+#: The contract's names, the series from the first sample (not from the release).
+TOPICS = replace(CONTRACT_RUN_TOPICS, diag_key_released_at='')
 TRUTH_RATE_HZ = 100.0
 
 
@@ -34,13 +34,13 @@ def true_run(name: str):
     """The bag's true states ``(stamp_ns, x)`` and its commands ``(t_s, V)`` on one axis."""
     path = REFERENCE / name
     stamps, states = [], []
-    for m in bag.read_messages(path, ['/' + contract.TRUE_STATE_TOPIC], decode=True):
+    for m in read_messages(path, ['/' + contract.TRUE_STATE_TOPIC], decode=True):
         msg = m.message
         names = list(msg.name)
         i, j = names.index(contract.TILT_JOINT), names.index(contract.WHEEL_JOINT)
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         states.append([msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]])
-    series = bag.run_series(path, TOPICS, source='true')
+    series = run_series(path, TOPICS, source='true')
     assert series.t0_ns == stamps[0]
     return np.array(stamps), np.array(states), series.t_voltage_s, series.voltage_v
 

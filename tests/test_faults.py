@@ -36,11 +36,14 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from rwbike_bag.cdr import jazzy_typestore
+from rwbike_bag.reader import BagMessage, bag_info, read_messages, readable_messages
+from rwbike_bag.recover import recover_bag
+from rwbike_bag.recover_scan import scan_mcap
 from rwbike_bringup.loop import prepare_loop
 from rwbike_control.strategies import StrategyConfig, make_strategy
 from rwbike_control.strategies.lqr import LqrStrategy
-from rwbike_msgs_py import bag, contract, convert
-from rwbike_msgs_py.bag_recover import recover_bag, scan_mcap
+from rwbike_msgs_py import contract, convert
 from rwbike_plant import model
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 
@@ -235,7 +238,7 @@ class LockstepRun:
         first = [n for n in self.loop.commands if n != 'controller']
         if self.record:
             self.recorder = self.processes.start(
-                'rwbike_msgs_py', 'record', '-o', str(self.bag_dir), '--discovery-interval',
+                'rwbike_bag', 'record', '-o', str(self.bag_dir), '--discovery-interval',
                 '0.05', *self.record_options, *self.record)
         self.loop.start(*first)
         self.probe.spin_until(lambda: self.obs.matched[contract.TRUE_STATE_TOPIC] >= 1,
@@ -306,7 +309,7 @@ class LockstepRun:
         def written():   # (the file is read again only when it grew)
             if mcap_file.exists() and mcap_file.stat().st_size != size[0]:
                 size[0] = mcap_file.stat().st_size
-                have.update(bag.readable_messages(mcap_file))
+                have.update(readable_messages(mcap_file))
             return all(have.get(t, 0) >= n for t, n in want.items())
         self.probe.wait(written, timeout=WAIT_S)   # (what is missing, the test then says)
 
@@ -333,8 +336,8 @@ class LockstepRun:
                          for n in self.loop.processes) + self.processes.dump_logs()
 
 
-def read_bag(path, topics=None) -> list[bag.BagMessage]:
-    return list(bag.read_messages(path, topics, decode=True))
+def read_bag(path, topics=None) -> list[BagMessage]:
+    return list(read_messages(path, topics, decode=True))
 
 
 def check_clean_run(run: LockstepRun, periods: int) -> None:
@@ -840,7 +843,7 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     report = recover_bag(run.bag_dir)
 
     # Readable by both readers, every message decodes; metadata.yaml agrees.
-    with AnyReader([run.bag_dir], default_typestore=bag.jazzy_typestore()) as reader:
+    with AnyReader([run.bag_dir], default_typestore=jazzy_typestore()) as reader:
         kept = [(c.topic, bytes(d)) for c, _, d in reader.messages()]
         for conn, _, data in reader.messages():
             reader.deserialize(data, conn.msgtype)
@@ -852,7 +855,7 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
         via_mcap = [(ch.topic, bytes(m.data))
                     for _, ch, m in mcap_reader.iter_messages(log_time_order=False)]
     assert sorted(via_mcap) == sorted(kept) and len(kept) == report.message_count
-    info = bag.bag_info(run.bag_dir)
+    info = bag_info(run.bag_dir)
     assert sum(t.message_count for t in info.topics.values()) == len(kept)
     # Every flushed chunk is kept (at least what was on disk just before the kill): only
     # the chunk in memory (at most --max-chunk-duration of messages) or one being written

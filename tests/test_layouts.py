@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from rwbike_bag.reader import read_messages
 from rwbike_bringup import layouts
-from rwbike_msgs_py import bag, contract
+from rwbike_msgs_py import contract
 
 REFERENCE_BAG = Path(__file__).resolve().parent.parent / 'bags' / 'reference' / 'lqr-ideal-1deg'
 #: Panel types of Foxglove / Lichtblick the layout uses (their ``panelType`` names).
@@ -122,7 +123,7 @@ def test_the_plotjuggler_layout_is_a_complete_dock_tree(plotjuggler):
 
 def first_messages():
     seen = {}
-    for m in bag.read_messages(REFERENCE_BAG, decode=True):
+    for m in read_messages(REFERENCE_BAG, decode=True):
         seen.setdefault(m.topic, m.message)
     return seen
 

@@ -1,12 +1,17 @@
-"""The recorder and the player as real processes (``ros2 run rwbike_msgs_py record|play``).
+"""The recorder and the player as real processes (``ros2 run rwbike_bag record|play``).
 
 A probe node in the test process publishes real messages of the contract's types; the
 bags are then read as outside tools would (rosbags' AnyReader with only the bag's own
-definitions, the mcap library) and compared with what was published.
+definitions, the mcap library) and compared with what was published. The test waits for
+the recorder through what it publishes (``~/ready`` and its ``/diagnostics``): a message is
+published only once both ends of its topic have matched. The player's timing is a pure
+function, tested exactly in ``test_bag_playback.py``; here only what cannot depend on the
+machine's load is checked (order, content, never early).
 """
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 
@@ -21,9 +26,16 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 
-from rwbike_msgs_py import bag, contract, convert
+from rwbike_bag.cdr import FLOAT64, JOINT_STATE, float64_cdr, joint_state_cdr
+from rwbike_bag.errors import BagError
+from rwbike_bag.qos import make_qos
+from rwbike_bag.reader import bag_info, read_messages, readable_messages
+from rwbike_bag.stats import read_stats
+from rwbike_bag.writer import TopicSpec, write_bag
+from rwbike_msgs_py import contract, convert
+from rwbike_msgs_py.convert import diagnostic_values
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -37,12 +49,68 @@ BEST_EFFORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                              reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def _record(processes, out, *args):
-    return processes.start('rwbike_msgs_py', 'record', '-o', str(out), *FAST, *args)
+#: Messages of a burst sent while the recorder is frozen.
+BURST = 3000
+
+
+def _record(processes, out, *args, name=None):
+    return processes.start('rwbike_bag', 'record', '-o', str(out), *FAST, *args, name=name)
 
 
 def _play(processes, bag_path, *args):
-    return processes.start('rwbike_msgs_py', 'play', str(bag_path), *args)
+    return _play_raw(processes, str(bag_path), *args)
+
+
+def _play_raw(processes, *args):
+    return processes.start('rwbike_bag', 'play', *args)
+
+
+class RecorderWatch:
+    """What a recorder (of node name ``name``) says: ``~/ready`` and its ``/diagnostics``."""
+
+    def __init__(self, probe, proc, processes, name: str):
+        self.probe, self.proc, self.processes, self.name = probe, proc, processes, name
+        self.ready: list[bool] = []
+        self.statuses: dict[str, dict] = {}   # status name -> values (the latest)
+        probe.node.create_subscription(Bool, contract.recorder_ready_topic(name),
+                                       lambda m: self.ready.append(m.data),
+                                       contract.READY_QOS)
+        probe.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                       self._on_diagnostics, contract.DIAGNOSTICS_QOS)
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name.startswith(f'{self.name}: '):
+                self.statuses[status.name] = diagnostic_values(status)
+
+    def topic(self, topic: str) -> dict:
+        """The latest values of the recorder's status of ``topic`` ({} before the first)."""
+        return self.statuses.get(f'{self.name}: {topic}', {})
+
+    def publishers(self, topic: str) -> int:
+        """Publishers the recorder's subscription of ``topic`` has matched."""
+        return int(self.topic(topic).get('publishers', 0))
+
+    def wait(self, predicate, what: str) -> None:
+        def done():
+            if self.proc.poll() is not None:
+                raise AssertionError(f'recorder ended early:\n{self.processes.log_of(self.proc)}')
+            return predicate()
+        self.probe.spin_until(done, timeout=MATCH_TIMEOUT_S,
+                              what=f'{what} (recorder {self.name}: {self.statuses})')
+
+    def wait_started(self) -> None:
+        """Until the recorder has said anything on ``~/ready`` (False at its start)."""
+        self.wait(lambda: bool(self.ready), 'the recorder to start')
+
+    def wait_ready(self) -> None:
+        """Until ``~/ready`` is True: every topic asked for subscribed and matched."""
+        self.wait(lambda: self.ready and self.ready[-1], 'the recorder to be ready')
+
+    def wait_matched(self, topics, count: int = 1) -> None:
+        """Until the recorder's subscription of each topic has matched ``count`` publishers."""
+        self.wait(lambda: all(self.publishers(t) == count for t in topics),
+                  f'the recorder to match {count} publisher(s) on {list(topics)}')
 
 
 def _mcap_file(bag_dir):
@@ -59,18 +127,9 @@ def _wait_recorded(probe, bag_dir, expected: dict, proc=None, processes=None):
     def done():
         if proc is not None and proc.poll() is not None:
             raise AssertionError('recorder ended early:\n' + processes.log_of(proc))
-        have = bag.readable_messages(_mcap_file(bag_dir))
+        have = readable_messages(_mcap_file(bag_dir))
         return all(have.get(t, 0) >= n for t, n in expected.items())
     probe.spin_until(done, timeout=MATCH_TIMEOUT_S, what=f'{expected} in {bag_dir}')
-
-
-def _wait_ready(processes, proc, timeout_s=MATCH_TIMEOUT_S):
-    """Wait (wall clock) until the recorder says it is recording."""
-    end = time.monotonic() + timeout_s
-    while 'recording ' not in processes.log_of(proc):
-        assert proc.poll() is None, processes.log_of(proc)
-        assert time.monotonic() < end, 'the recorder did not start:\n' + processes.log_of(proc)
-        time.sleep(0.05)
 
 
 def _stop_cleanly(processes, proc, sig=signal.SIGINT):
@@ -102,7 +161,8 @@ def test_recorder_writes_what_was_published(processes, ros_node, tmp_path):
               contract.DIAGNOSTICS_TOPIC, contract.CLOCK_TOPIC, contract.ESTIMATE_TOPIC,
               'test/latched', 'test/best_effort']
     t_start = time.time_ns()
-    rec = _record(processes, out, *topics)
+    rec = _record(processes, out, *topics, name='rec_all_kinds')
+    watch = RecorderWatch(ros_node, rec, processes, 'rec_all_kinds')
     pubs = {
         'state': node.create_publisher(JointState, contract.TRUE_STATE_TOPIC,
                                        contract.STREAM_QOS),
@@ -113,7 +173,12 @@ def test_recorder_writes_what_was_published(processes, ros_node, tmp_path):
         'clock': node.create_publisher(Clock, contract.CLOCK_TOPIC, contract.CLOCK_QOS),
         'be': node.create_publisher(Float64, 'test/best_effort', BEST_EFFORT_QOS),
     }
+    # Both ends of every topic matched (a sample sent before the recorder's end has
+    # matched its publisher is not delivered to it); the late topic is not there yet.
     _wait_matched(ros_node, [*pubs.values(), latched])
+    first = ['/' + t.lstrip('/') for t in topics if t != contract.ESTIMATE_TOPIC]
+    watch.wait_matched(first)
+    assert watch.ready == [False]   # ready waits for state/estimate too
     n = 20
     for i in range(n):
         pubs['state'].publish(_joint_state(i))
@@ -126,11 +191,13 @@ def test_recorder_writes_what_was_published(processes, ros_node, tmp_path):
         ros_node.spin_for(0.005)
     # The state publisher vanishes and comes back; a named topic appears only now.
     node.destroy_publisher(pubs['state'])
-    ros_node.spin_for(0.5)
+    watch.wait_matched(['/state/true'], count=0)
     pubs['state'] = node.create_publisher(JointState, contract.TRUE_STATE_TOPIC,
                                           contract.STREAM_QOS)
     estimate = node.create_publisher(JointState, contract.ESTIMATE_TOPIC, contract.STREAM_QOS)
     _wait_matched(ros_node, [pubs['state'], estimate], 'the returning and the late topic')
+    watch.wait_matched(['/state/true', '/state/estimate'])
+    watch.wait_ready()   # every topic asked for now has a publisher
     for i in range(n, n + 5):
         pubs['state'].publish(_joint_state(i))
         estimate.publish(_joint_state(i))
@@ -148,10 +215,17 @@ def test_recorder_writes_what_was_published(processes, ros_node, tmp_path):
     _stop_cleanly(processes, rec)
     t_end = time.time_ns()
 
-    info = bag.bag_info(out)
+    info = bag_info(out)
     counts = {t: i.message_count for t, i in info.topics.items()}
     assert {t: counts[t] for t in expected} == expected
     assert 1 <= counts['/test/best_effort'] <= n
+    # Beside the bag: what the recorder counted; nothing of the reliable topics was lost,
+    # and its own reports on /diagnostics are not in the bag (only the probe's n).
+    stats = read_stats(out)
+    assert stats['node'] == '/rec_all_kinds' and set(stats['topics']) == set(counts)
+    assert {t: v['recorded'] for t, v in stats['topics'].items()} == counts
+    assert all(stats['topics'][t]['lost'] == 0 for t in expected), stats
+    assert stats['recorded'] == info.message_count
 
     # metadata.yaml, the MCAP summary and AnyReader agree.
     meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
@@ -207,25 +281,27 @@ def test_signal_closes_the_bag_and_all_finds_new_topics(processes, ros_node, tmp
     _wait_recorded(ros_node, out, {'/test/late': 10}, rec, processes)
     log = _stop_cleanly(processes, rec, sig)
     assert 'wrote' in log
-    info = bag.bag_info(out)
+    info = bag_info(out)
     assert info.topics['/test/late'].message_count == 10
-    data = [m.message.data for m in bag.read_messages(out, ['/test/late'], decode=True)]
+    data = [m.message.data for m in read_messages(out, ['/test/late'], decode=True)]
     assert data == [float(i) for i in range(10)]
 
 
-def test_existing_output_is_refused_unless_overwrite(processes, tmp_path):
+def test_existing_output_is_refused_unless_overwrite(processes, ros_node, tmp_path):
     out = tmp_path / 'old'
-    bag.write_bag(out, [bag.TopicSpec('/x', bag.FLOAT64)], [('/x', 1, bag.float64_cdr(1.0))])
+    write_bag(out, [TopicSpec('/x', FLOAT64)], [('/x', 1, float64_cdr(1.0))])
     rec = _record(processes, out, '--all')
     assert rec.wait(timeout=30) == 2
     log = processes.log_of(rec)
     assert f'{out} exists already' in log and '--overwrite' in log and 'Traceback' not in log
-    assert bag.bag_info(out).message_count == 1  # untouched
+    assert bag_info(out).message_count == 1  # untouched
 
-    rec = _record(processes, out, '/nothing/here', '--overwrite')
-    _wait_ready(processes, rec)
+    rec = _record(processes, out, '/nothing/here', '--overwrite', name='rec_nothing')
+    watch = RecorderWatch(ros_node, rec, processes, 'rec_nothing')
+    watch.wait_started()
     _stop_cleanly(processes, rec)
-    info = bag.bag_info(out, allow_empty=True)
+    assert watch.ready == [False]   # never ready: nothing publishes /nothing/here
+    info = bag_info(out, allow_empty=True)
     assert '/x' not in info.topics and info.message_count == 0
 
     (out / 'notes.txt').write_text('mine')
@@ -258,21 +334,23 @@ def test_hard_kill_loses_at_most_the_last_chunk(processes, ros_node, tmp_path):
     _wait_recorded(ros_node, out, {'/test/kill': 30}, rec, processes)
     processes.stop(rec, signal.SIGKILL)
     assert not (out / 'metadata.yaml').exists()
-    with pytest.raises(bag.BagError, match='was not closed'):
-        bag.bag_info(out)
-    assert bag.readable_messages(_mcap_file(out)) == {'/test/kill': 30}
+    with pytest.raises(BagError, match='was not closed'):
+        bag_info(out)
+    assert readable_messages(_mcap_file(out)) == {'/test/kill': 30}
 
 
 def test_record_play_record_gives_the_same_messages(processes, ros_node, tmp_path):
     node = ros_node.node
     first, second = tmp_path / 'first', tmp_path / 'second'
     topics = (contract.TRUE_STATE_TOPIC, contract.VOLTAGE_TOPIC, contract.DIAGNOSTICS_TOPIC)
-    rec = _record(processes, first, *topics)
+    rec = _record(processes, first, *topics, name='rec_first')
+    watch = RecorderWatch(ros_node, rec, processes, 'rec_first')
     state = node.create_publisher(JointState, contract.TRUE_STATE_TOPIC, contract.STREAM_QOS)
     volt = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
     diag = node.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
                                  contract.DIAGNOSTICS_QOS)
     _wait_matched(ros_node, [state, volt, diag])
+    watch.wait_ready()
     for i in range(15):  # interleaved, spaced: an order the replay must keep
         state.publish(_joint_state(i))
         ros_node.spin_for(0.015)
@@ -287,25 +365,44 @@ def test_record_play_record_gives_the_same_messages(processes, ros_node, tmp_pat
     for p in (state, volt, diag):  # only the player publishes from now on
         node.destroy_publisher(p)
 
-    rec = _record(processes, second, *topics)
+    rec = _record(processes, second, *topics, name='rec_second')
     player = _play(processes, first, '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
     assert player.wait(timeout=60) == 0, processes.log_of(player)
     _wait_recorded(ros_node, second, expected, rec, processes)
     _stop_cleanly(processes, rec)
-    original = [(m.topic, m.data) for m in bag.read_messages(first)]
-    replayed = [(m.topic, m.data) for m in bag.read_messages(second)]
-    assert replayed == original
+    original = [(m.topic, m.data) for m in read_messages(first)]
+    replayed = [(m.topic, m.data) for m in read_messages(second)]
     assert len(original) == 33
+    # What is guaranteed: each topic's messages, in order (a descheduled recorder may take
+    # two topics' messages in either order), and the player publishing them in the bag's
+    # order across topics (their publish times, from the player's clock).
+    for topic in expected:
+        assert [d for t, d in replayed if t == topic] == [d for t, d in original if t == topic]
+    assert sorted(replayed) == sorted(original)
+    by_publish_time = [(topic, data) for _, topic, data in _published(second)]
+    assert by_publish_time == original
+
+
+def _published(bag_dir) -> list[tuple[int, str, bytes]]:
+    """``(publish time, topic, data)`` of a bag's messages, in publish-time order (MCAP
+    ``publish_time``: the publisher's source timestamp, as the recorder stores it)."""
+    with open(_mcap_file(bag_dir), 'rb') as f:
+        return sorted(((m.publish_time, c.topic, bytes(m.data))
+                       for _, c, m in make_reader(f).iter_messages()), key=lambda r: r[0])
 
 
 def _offline_bag(path, topic: str, count: int, period_ns: int, start_ns: int) -> list[int]:
     times = [start_ns + k * period_ns for k in range(count)]
-    bag.write_bag(path, [bag.TopicSpec(topic, bag.FLOAT64, (bag.make_qos(),))],
-                  [(topic, t, bag.float64_cdr(float(k))) for k, t in enumerate(times)])
+    write_bag(path, [TopicSpec(topic, FLOAT64, (make_qos(),))],
+                  [(topic, t, float64_cdr(float(k))) for k, t in enumerate(times)])
     return times
 
 
-def test_rate_two_halves_the_span_of_log_times(processes, ros_node, tmp_path):
+def test_rate_two_publishes_each_message_no_earlier_than_its_due_time(processes, ros_node,
+                                                                      tmp_path):
+    """The schedule itself is ``test_bag_playback.py``'s; here: every message, in order, and
+    the last one (due 1 s into the pass at rate 2) published no earlier than 1 s after the
+    player said it starts playing (it logs that line before the pass begins)."""
     source, replay = tmp_path / 'source', tmp_path / 'replay'
     _offline_bag(source, '/motor/voltage_cmd', 41, 50_000_000, 1_000_000_000)  # 2 s span
     rec = _record(processes, replay, contract.VOLTAGE_TOPIC)
@@ -314,11 +411,15 @@ def test_rate_two_halves_the_span_of_log_times(processes, ros_node, tmp_path):
     assert player.wait(timeout=60) == 0, processes.log_of(player)
     _wait_recorded(ros_node, replay, {'/motor/voltage_cmd': 41}, rec, processes)
     _stop_cleanly(processes, rec)
-    info = bag.bag_info(replay)
-    span_s = (info.end_time_ns - info.start_time_ns) / 1e9
-    assert span_s == pytest.approx(1.0, abs=0.2)  # 2 s of bag at rate 2; jitter allowed
-    data = [m.message.data for m in bag.read_messages(replay, decode=True)]
+    data = [m.message.data for m in read_messages(replay, decode=True)]
     assert data == [float(k) for k in range(41)]
+    started = re.search(r'\[(\d+)\.(\d{9})\] \[rwbike_player\]: playing ',
+                        processes.log_of(player))
+    assert started, processes.log_of(player)
+    started_ns = int(started.group(1)) * 1_000_000_000 + int(started.group(2))
+    last_published_ns = _published(replay)[-1][0]
+    # 0.9: room for the system clock's slewing, which cannot make 1 s look shorter by more.
+    assert last_published_ns - started_ns >= 0.9 * 1e9
 
 
 def test_clock_drives_a_timer_on_sim_time(processes, ros_node, tmp_path):
@@ -348,7 +449,7 @@ def test_clock_drives_a_timer_on_sim_time(processes, ros_node, tmp_path):
         sim_node.destroy_node()
     _wait_recorded(ros_node, replay, {'/motor/voltage_cmd': 21}, rec, processes)
     _stop_cleanly(processes, rec)
-    log_times = [m.log_time_ns for m in bag.read_messages(replay)]
+    log_times = [m.log_time_ns for m in read_messages(replay)]
     assert len(log_times) == 21 and log_times == sorted(log_times)
     assert 5_000_000_000 <= log_times[0] and log_times[-1] <= 7_000_000_000
     assert received == [float(k) for k in range(21)]
@@ -366,7 +467,7 @@ def test_player_refuses_bad_input(processes, tmp_path):
              ((str(source), '--start-offset', '5'), 'is beyond the end'),
              ((str(source), '--rate', '0'), 'must be a finite number > 0')]
     for args, message in cases:
-        player = processes.start('rwbike_msgs_py', 'play', *args)
+        player = _play_raw(processes, *args)
         assert player.wait(timeout=30) == 2
         log = processes.log_of(player)
         assert message in log and 'Traceback' not in log, log
@@ -390,11 +491,11 @@ def test_player_topics_and_start_offset(processes, ros_node, tmp_path):
     times = [1_000_000_000 + k * 50_000_000 for k in range(6)]
     records = []
     for k, t in enumerate(times):
-        records.append(('/motor/voltage_cmd', t, bag.float64_cdr(float(k))))
-        records.append(('/state/true', t + 1, bag.joint_state_cdr(
+        records.append(('/motor/voltage_cmd', t, float64_cdr(float(k))))
+        records.append(('/state/true', t + 1, joint_state_cdr(
             t, contract.STATE_JOINTS, (0.0, 0.0), (0.0, 0.0))))
-    bag.write_bag(source, [bag.TopicSpec('/motor/voltage_cmd', bag.FLOAT64),
-                           bag.TopicSpec('/state/true', bag.JOINT_STATE)], records)
+    write_bag(source, [TopicSpec('/motor/voltage_cmd', FLOAT64),
+                           TopicSpec('/state/true', JOINT_STATE)], records)
     volts = ros_node.collect(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
     states = ros_node.collect(JointState, contract.TRUE_STATE_TOPIC, contract.STREAM_QOS)
     player = _play(processes, source, '--topics', contract.VOLTAGE_TOPIC, '--start-offset',

@@ -22,7 +22,9 @@ import time
 
 import pytest
 
-from rwbike_msgs_py import bag
+from rwbike_bag.cdr import FLOAT64, float64_cdr
+from rwbike_bag.qos import make_qos
+from rwbike_bag.writer import TopicSpec, write_bag
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -38,8 +40,8 @@ EXECUTABLES = {
     'sim': ('rwbike_plant', '[plant]: plant: '),
     'complementary_filter': ('rwbike_imu', '[imu_filter]: complementary filter: '),
     'controller': ('rwbike_control', '; supervisor: '),
-    'record': ('rwbike_msgs_py', '[rwbike_recorder]: recording '),
-    'play': ('rwbike_msgs_py', '[rwbike_player]: playing '),
+    'record': ('rwbike_bag', '[rwbike_recorder]: recording '),
+    'play': ('rwbike_bag', '[rwbike_player]: playing '),
 }
 
 
@@ -100,8 +102,8 @@ def _start(processes, tmp_path, exe: str, *ros_args: str):
         extra = ['-o', str(tmp_path / 'recorded'), '--all']
     elif exe == 'play':
         source = tmp_path / 'source'
-        bag.write_bag(source, [bag.TopicSpec('/signals/x', bag.FLOAT64, (bag.make_qos(),))],
-                      [('/signals/x', 1_000_000_000 + k * 50_000_000, bag.float64_cdr(k))
+        write_bag(source, [TopicSpec('/signals/x', FLOAT64, (make_qos(),))],
+                      [('/signals/x', 1_000_000_000 + k * 50_000_000, float64_cdr(k))
                        for k in range(20)])
         extra = [str(source), '--loop']
     else:

@@ -9,13 +9,14 @@ import pytest
 from catkin_pkg.package import parse_package
 from support import WORKSPACE, executable
 
-PACKAGES = ('rwbike_msgs_py', 'rwbike_plant', 'rwbike_imu', 'rwbike_control', 'rwbike_bringup')
+PACKAGES = ('rwbike_msgs_py', 'rwbike_bag', 'rwbike_plant', 'rwbike_imu', 'rwbike_control',
+            'rwbike_bringup')
 EXECUTABLES = [
     ('rwbike_plant', 'sim'),
     ('rwbike_imu', 'complementary_filter'),
     ('rwbike_control', 'controller'),
-    ('rwbike_msgs_py', 'record'),
-    ('rwbike_msgs_py', 'play'),
+    ('rwbike_bag', 'record'),
+    ('rwbike_bag', 'play'),
     ('rwbike_bringup', 'rwbike'),
 ]
 
