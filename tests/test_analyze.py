@@ -19,7 +19,7 @@ from rwbike_bag.cdr import StatusSpec
 from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
 from rwbike_bag.series import RunTopics, run_series, write_trajectory_bag
 from rwbike_bringup import cli, plots
-from rwbike_bringup.commands.analyze import analyze_bag
+from rwbike_bringup.analysis import analyze_bag
 from rwbike_control import closed_loop
 from rwbike_control.criteria import evaluate
 from rwbike_msgs_py import contract, convert

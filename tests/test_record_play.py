@@ -94,7 +94,7 @@ class RecorderWatch:
     def wait(self, predicate, what: str) -> None:
         def done():
             if self.proc.poll() is not None:
-                raise AssertionError(f'recorder ended early:\n{self.processes.log_of(self.proc)}')
+                raise AssertionError(f'recorder ended early:\n{self.processes.log_text(self.proc)}')
             return predicate()
         self.probe.spin_until(done, timeout=MATCH_TIMEOUT_S,
                               what=f'{what} (recorder {self.name}: {self.statuses})')
@@ -126,7 +126,7 @@ def _wait_recorded(probe, bag_dir, expected: dict, proc=None, processes=None):
     """Spin until the recorder's (unclosed) file holds at least ``expected`` per topic."""
     def done():
         if proc is not None and proc.poll() is not None:
-            raise AssertionError('recorder ended early:\n' + processes.log_of(proc))
+            raise AssertionError('recorder ended early:\n' + processes.log_text(proc))
         have = readable_messages(_mcap_file(bag_dir))
         return all(have.get(t, 0) >= n for t, n in expected.items())
     probe.spin_until(done, timeout=MATCH_TIMEOUT_S, what=f'{expected} in {bag_dir}')
@@ -134,7 +134,7 @@ def _wait_recorded(probe, bag_dir, expected: dict, proc=None, processes=None):
 
 def _stop_cleanly(processes, proc, sig=signal.SIGINT):
     rc = processes.stop(proc, sig)
-    log = processes.log_of(proc)
+    log = processes.log_text(proc)
     assert rc == 0, log
     assert 'Traceback' not in log, log
     return log
@@ -292,7 +292,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, ros_node, tmp_pa
     write_bag(out, [TopicSpec('/x', FLOAT64)], [('/x', 1, float64_cdr(1.0))])
     rec = _record(processes, out, '--all')
     assert rec.wait(timeout=30) == 2
-    log = processes.log_of(rec)
+    log = processes.log_text(rec)
     assert f'{out} exists already' in log and '--overwrite' in log and 'Traceback' not in log
     assert bag_info(out).message_count == 1  # untouched
 
@@ -307,7 +307,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, ros_node, tmp_pa
     (out / 'notes.txt').write_text('mine')
     rec = _record(processes, out, '--all', '--overwrite')
     assert rec.wait(timeout=30) == 2
-    assert 'not part of a bag' in processes.log_of(rec)
+    assert 'not part of a bag' in processes.log_text(rec)
     assert (out / 'notes.txt').exists()
 
 
@@ -319,7 +319,7 @@ def test_existing_output_is_refused_unless_overwrite(processes, ros_node, tmp_pa
 def test_recorder_usage_errors(processes, tmp_path, args, message):
     rec = _record(processes, tmp_path / 'x', *args)
     assert rec.wait(timeout=30) == 2
-    assert message in processes.log_of(rec)
+    assert message in processes.log_text(rec)
     assert not (tmp_path / 'x').exists()
 
 
@@ -367,7 +367,7 @@ def test_record_play_record_gives_the_same_messages(processes, ros_node, tmp_pat
 
     rec = _record(processes, second, *topics, name='rec_second')
     player = _play(processes, first, '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
-    assert player.wait(timeout=60) == 0, processes.log_of(player)
+    assert player.wait(timeout=60) == 0, processes.log_text(player)
     _wait_recorded(ros_node, second, expected, rec, processes)
     _stop_cleanly(processes, rec)
     original = [(m.topic, m.data) for m in read_messages(first)]
@@ -408,14 +408,14 @@ def test_rate_two_publishes_each_message_no_earlier_than_its_due_time(processes,
     rec = _record(processes, replay, contract.VOLTAGE_TOPIC)
     player = _play(processes, source, '--rate', '2', '--wait-for-subscribers',
                    str(MATCH_TIMEOUT_S))
-    assert player.wait(timeout=60) == 0, processes.log_of(player)
+    assert player.wait(timeout=60) == 0, processes.log_text(player)
     _wait_recorded(ros_node, replay, {'/motor/voltage_cmd': 41}, rec, processes)
     _stop_cleanly(processes, rec)
     data = [m.message.data for m in read_messages(replay, decode=True)]
     assert data == [float(k) for k in range(41)]
     started = re.search(r'\[(\d+)\.(\d{9})\] \[rwbike_player\]: playing ',
-                        processes.log_of(player))
-    assert started, processes.log_of(player)
+                        processes.log_text(player))
+    assert started, processes.log_text(player)
     started_ns = int(started.group(1)) * 1_000_000_000 + int(started.group(2))
     last_published_ns = _published(replay)[-1][0]
     # 0.9: room for the system clock's slewing, which cannot make 1 s look shorter by more.
@@ -440,7 +440,7 @@ def test_clock_drives_a_timer_on_sim_time(processes, ros_node, tmp_path):
         player = _play(processes, source, '--clock', '50', '--wait-for-subscribers',
                        str(MATCH_TIMEOUT_S), '--min-subscribers', '2')
         ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-        assert player.returncode == 0, processes.log_of(player)
+        assert player.returncode == 0, processes.log_text(player)
         # What the player sent last can be taken a while after it ended (a loaded machine).
         ros_node.wait(lambda: len(received) >= 21 and fired and fired[-1] >= 6_500_000_000,
                       timeout=MATCH_TIMEOUT_S)
@@ -469,7 +469,7 @@ def test_player_refuses_bad_input(processes, tmp_path):
     for args, message in cases:
         player = _play_raw(processes, *args)
         assert player.wait(timeout=30) == 2
-        log = processes.log_of(player)
+        log = processes.log_text(player)
         assert message in log and 'Traceback' not in log, log
 
 
@@ -501,7 +501,7 @@ def test_player_topics_and_start_offset(processes, ros_node, tmp_path):
     player = _play(processes, source, '--topics', contract.VOLTAGE_TOPIC, '--start-offset',
                    '0.1', '--wait-for-subscribers', str(MATCH_TIMEOUT_S))
     ros_node.spin_until(lambda: player.poll() is not None, timeout=60, what='the player')
-    assert player.returncode == 0, processes.log_of(player)
+    assert player.returncode == 0, processes.log_text(player)
     ros_node.wait(lambda: len(volts) >= 4, timeout=MATCH_TIMEOUT_S)   # taken after its end
     assert [m.data for m in volts] == [2.0, 3.0, 4.0, 5.0]  # from 0.1 s into the bag on
     assert states == []

@@ -1,7 +1,9 @@
-"""Argument types and options shared by the offline subcommands (model, design, simulate).
+"""Argument types and options shared by the ``rwbike`` subcommands and the bench.
 
 The types turn bad numbers into :class:`argparse.ArgumentTypeError`, which argparse reports
 as ``rwbike <cmd>: error: argument --x: <message>`` with exit code 2 (no traceback).
+
+The commands: README.md.
 """
 
 from __future__ import annotations
@@ -11,8 +13,10 @@ import math
 
 # The types every command line shares are rwbike_msgs_py.argtypes'; re-exported here.
 from rwbike_msgs_py.argtypes import nonnegative_float as nonnegative_float
+from rwbike_msgs_py.argtypes import nonnegative_int as nonnegative_int
 from rwbike_msgs_py.argtypes import number as _number
 from rwbike_msgs_py.argtypes import positive_float as positive_float
+from rwbike_msgs_py.argtypes import positive_int as positive_int
 from rwbike_plant.model import PRESETS
 
 
@@ -47,13 +51,7 @@ def tilt_deg(text: str) -> float:
 
 def horizon(text: str) -> int:
     """A prediction horizon N, an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
-    return value
+    return positive_int(text)
 
 
 def q_diag(text: str) -> tuple[float, float, float, float]:
