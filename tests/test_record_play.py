@@ -54,7 +54,9 @@ BURST = 3000
 
 
 def _record(processes, out, *args, name=None):
-    return processes.start('rwbike_bag', 'record', '-o', str(out), *FAST, *args, name=name)
+    """Start a recorder of ``out``; ``name`` is its node name (and its process's)."""
+    return processes.start('rwbike_bag', 'record', '-o', str(out), *FAST, *args,
+                           node_name=name)
 
 
 def _play(processes, bag_path, *args):
@@ -337,6 +339,47 @@ def test_hard_kill_loses_at_most_the_last_chunk(processes, ros_node, tmp_path):
     with pytest.raises(BagError, match='was not closed'):
         bag_info(out)
     assert readable_messages(_mcap_file(out)) == {'/test/kill': 30}
+
+
+def test_a_recorder_that_cannot_keep_up_counts_what_it_lost(processes, ros_node, tmp_path):
+    """A burst past the recorder's queue while it is frozen (SIGSTOP): what is not in the bag
+    is counted lost, in its /diagnostics, its summary and recorder_stats.yaml."""
+    topic = '/test/burst'
+    out = tmp_path / 'burst'
+    rec = _record(processes, out, topic, '--queue-depth', '10', '--diagnostics-period',
+                  '0.2', name='rec_burst')
+    watch = RecorderWatch(ros_node, rec, processes, 'rec_burst')
+    pub = ros_node.node.create_publisher(Float64, topic, contract.COMMAND_QOS)
+    watch.wait_ready()
+    published = 0
+
+    def publish(n: int) -> None:
+        nonlocal published
+        for _ in range(n):
+            pub.publish(Float64(data=float(published)))
+            published += 1
+
+    publish(5)   # the first ones, recorded before the burst: the numbering's start
+    watch.wait(lambda: int(watch.topic(topic).get('recorded', 0)) == 5, 'the first 5')
+    processes.pause(rec)
+    try:
+        publish(BURST)
+    finally:
+        processes.resume(rec)
+    publish(1)   # one after the burst: the end of the gap is seen
+    watch.wait(lambda: (int(watch.topic(topic).get('recorded', 0))
+                        + int(watch.topic(topic).get('lost', 0))) == published,
+               f'recorded + lost = {published} published')
+    seen = watch.topic(topic)
+    log = _stop_cleanly(processes, rec)
+
+    recorded = bag_info(out).topics[topic].message_count
+    stats = read_stats(out)['topics'][topic]
+    assert recorded < published, 'the burst fitted in the queue: nothing to count'
+    assert stats['recorded'] == recorded
+    assert stats['lost'] == published - recorded, stats
+    assert int(seen['lost']) == published - recorded   # as /diagnostics said before the end
+    assert f'lost {published - recorded} messages ({topic}: {published - recorded})' in log
 
 
 def test_record_play_record_gives_the_same_messages(processes, ros_node, tmp_path):
