@@ -16,15 +16,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rwbike_bringup.commands.analyze import contract_run_topics
+from rwbike_bag.reader import read_messages
+from rwbike_bag.run_topics import CONTRACT_RUN_TOPICS
+from rwbike_bag.series import run_series
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
 from rwbike_imu.kalman import KalmanConfig, TiltKalmanFilter
-from rwbike_msgs_py import bag, contract
+from rwbike_msgs_py import contract
 from rwbike_plant import model, sensors
 
 REFERENCE = Path(__file__).resolve().parent.parent / 'bags' / 'reference'
 BAGS = sorted(p.name for p in REFERENCE.glob('*-ideal-*deg'))
-TOPICS = contract_run_topics()
+TOPICS = CONTRACT_RUN_TOPICS
 TRUTH_RATE_HZ = 100.0
 
 
@@ -33,13 +35,13 @@ def true_run(name: str):
     ``(t_s, V)`` on one axis (seconds since the release)."""
     path = REFERENCE / name
     stamps, states = [], []
-    for m in bag.read_messages(path, ['/' + contract.TRUE_STATE_TOPIC], decode=True):
+    for m in read_messages(path, ['/' + contract.TRUE_STATE_TOPIC], decode=True):
         msg = m.message
         names = list(msg.name)
         i, j = names.index(contract.TILT_JOINT), names.index(contract.WHEEL_JOINT)
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         states.append([msg.position[i], msg.velocity[i], msg.position[j], msg.velocity[j]])
-    series = bag.run_series(path, TOPICS, source='true')
+    series = run_series(path, TOPICS, source='true')
     stamps, states = np.array(stamps), np.array(states)
     assert series.t0_source == 'release', f'{name}: no release in the plant\'s diagnostics'
     assert stamps[0] == series.first_ns < series.t0_ns, (

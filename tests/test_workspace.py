@@ -13,7 +13,8 @@ from rwbike_bringup.nodes import NODES
 from rwbike_bringup.processes import executable
 
 WORKSPACE = Path(__file__).resolve().parents[1]
-PACKAGES = ('rwbike_msgs_py', 'rwbike_plant', 'rwbike_imu', 'rwbike_control', 'rwbike_bringup')
+PACKAGES = ('rwbike_msgs_py', 'rwbike_bag', 'rwbike_plant', 'rwbike_imu', 'rwbike_control',
+            'rwbike_bringup')
 #: Every executable of the table of nodes, and the ``rwbike`` command.
 EXECUTABLES = [(spec.package, spec.executable) for spec in NODES.values()] + [
     ('rwbike_bringup', 'rwbike')]

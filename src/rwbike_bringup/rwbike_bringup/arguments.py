@@ -11,30 +11,13 @@ from __future__ import annotations
 import argparse
 import math
 
+# The types every command line shares are rwbike_msgs_py.argtypes'; re-exported here.
+from rwbike_msgs_py.argtypes import nonnegative_float as nonnegative_float
+from rwbike_msgs_py.argtypes import nonnegative_int as nonnegative_int
+from rwbike_msgs_py.argtypes import number as _number
+from rwbike_msgs_py.argtypes import positive_float as positive_float
+from rwbike_msgs_py.argtypes import positive_int as positive_int
 from rwbike_plant.model import PRESETS
-
-
-def _number(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    value = _number(text)
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text!r}')
-    return value
-
-
-def nonnegative_float(text: str) -> float:
-    """A finite number >= 0."""
-    value = _number(text)
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
-    return value
 
 
 def seed(text: str) -> int:
@@ -64,26 +47,6 @@ def tilt_deg(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f'must be a finite angle in degrees strictly between -90 and 90, got {text!r}')
     return value
-
-
-def _integer_from(text: str, lowest: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = lowest - 1
-    if value < lowest:
-        raise argparse.ArgumentTypeError(f'must be an integer >= {lowest}, got {text!r}')
-    return value
-
-
-def positive_int(text: str) -> int:
-    """An integer >= 1 (a count, a number of jobs)."""
-    return _integer_from(text, 1)
-
-
-def nonnegative_int(text: str) -> int:
-    """An integer >= 0 (a number of retries, a domain id)."""
-    return _integer_from(text, 0)
 
 
 def horizon(text: str) -> int:

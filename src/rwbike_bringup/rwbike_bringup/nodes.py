@@ -52,8 +52,8 @@ NODES: dict[str, NodeSpec] = {spec.key: spec for spec in (
              'controller.yaml'),
     NodeSpec('driver', 'rwbike_plant', 'driver', contract.DRIVER_NODE),
     NodeSpec('fake_mcu', 'rwbike_plant', 'fake_mcu', None),
-    NodeSpec('recorder', 'rwbike_msgs_py', 'record', 'rwbike_recorder'),
-    NodeSpec('player', 'rwbike_msgs_py', 'play', 'rwbike_player'),
+    NodeSpec('recorder', 'rwbike_bag', 'record', contract.RECORDER_NODE),
+    NodeSpec('player', 'rwbike_bag', 'play', contract.PLAYER_NODE),
 )}
 
 #: The nodes of the simulated loop, in start order (the filter for IMU sensing only).

@@ -11,7 +11,8 @@ itself, never from its log:
   subscription (the graph: ``get_subscriptions_info_by_topic``);
 - :meth:`RecorderWatch.ready`: the recorder's own word, ``<recorder node>/ready``
   (``std_msgs/Bool``, :data:`rwbike_msgs_py.contract.READY_QOS`), True once it has a
-  subscription for every topic it was asked for (:func:`ready_topic`).
+  subscription matched with a publisher for every topic it was asked for
+  (:func:`ready_topic`; docs/bags.md, Ready).
 
 A recorder that does not publish ``ready`` (an older one) is judged by the graph alone.
 """
@@ -34,8 +35,10 @@ RECORDER = NODES['recorder']
 
 
 def ready_topic(node_name: str = RECORDER.node_name) -> str:
-    """The recorder's ready topic: ``/<node name>/ready`` (its private ``~/ready``)."""
-    return f'/{node_name}/ready'
+    """The recorder's ready topic, absolute: ``/<node name>/ready`` (its private ``~/ready``,
+    :func:`rwbike_msgs_py.contract.recorder_ready_topic`) for a recorder in the root
+    namespace."""
+    return absolute(contract.recorder_ready_topic(node_name))
 
 
 def absolute(topic: str) -> str:

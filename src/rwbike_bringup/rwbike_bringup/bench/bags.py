@@ -6,8 +6,8 @@
   rates; the highest rate with no message lost is the sustained rate (msgs/s).
 - the analysis time per recorded minute: ``rwbike analyze``'s
   (:func:`rwbike_bringup.analysis.analyze_bag`) and the reading alone, on a synthetic run
-  at the contract's rates (:func:`rwbike_msgs_py.bag_bench.analysis_time_per_minute`);
-- the streaming MCAP writer alone (:func:`rwbike_msgs_py.bag_bench.writer_throughput`).
+  at the contract's rates (:func:`rwbike_bag.bench.analysis_time_per_minute`);
+- the streaming MCAP writer alone (:func:`rwbike_bag.bench.writer_throughput`).
 
 ``docs/benchmarks.md`` (bags) says how to read them.
 """
@@ -21,12 +21,17 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from rwbike_bag import bench as bag_bench
+from rwbike_bag.cdr import imu_cdr
+from rwbike_bag.errors import BagError
+from rwbike_bag.reader import bag_info, readable_messages
+from rwbike_bag.stats import read_stats
 from rwbike_bringup.analysis import analyze_bag
 from rwbike_bringup.bench.framework import Section, ensure_isolation
 from rwbike_bringup.probe import Probe
 from rwbike_bringup.processes import ProcessGroup
 from rwbike_bringup.recorder import record_command
-from rwbike_msgs_py import bag, bag_bench, contract, convert
+from rwbike_msgs_py import contract, convert
 
 #: The topic the recorder's benchmark publishes on.
 BENCH_TOPIC = bag_bench.BENCH_TOPIC
@@ -73,7 +78,8 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
     Returns
     -------
     dict
-        ``runs``: per rate ``{rate_hz, published, recorded, dropped, publish_rate_hz}``;
+        ``runs``: per rate ``{rate_hz, published, recorded, dropped, recorder_lost,
+        publish_rate_hz}`` (``recorder_lost``: its own count, None without its statistics);
         ``sustained_rate_hz``: the highest rate with nothing dropped and the publisher
         keeping up (≥ 95 % of the rate), 0 if none; ``message_bytes``.
     """
@@ -95,15 +101,20 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
                 published, took = _publish_at(pub, msg, rate, duration_s)
                 mcap = out / f'{out.name}_0.mcap'
                 probe.wait(lambda m=mcap, n=published:
-                           bag.readable_messages(m).get(BENCH_TOPIC, 0) >= n, drain_timeout_s)
+                           readable_messages(m).get(BENCH_TOPIC, 0) >= n, drain_timeout_s)
             finally:
                 group.stop_all(timeout_s=STOP_TIMEOUT_S)
             try:
-                recorded = bag.bag_info(out).topics[BENCH_TOPIC].message_count
-            except (bag.BagError, KeyError):
+                recorded = bag_info(out).topics[BENCH_TOPIC].message_count
+            except (BagError, KeyError):
                 recorded = 0
+            try:   # what the recorder itself counted lost (docs/bags.md)
+                stats = read_stats(out)
+            except BagError:
+                stats = None
+            lost = (stats['topics'].get(BENCH_TOPIC, {}).get('lost') if stats else None)
             runs.append({'rate_hz': float(rate), 'published': published, 'recorded': recorded,
-                         'dropped': published - recorded,
+                         'dropped': published - recorded, 'recorder_lost': lost,
                          'publish_rate_hz': published / took if took > 0 else 0.0})
     finally:
         probe.close()
@@ -112,7 +123,7 @@ def recorder_sustained_rate(rates_hz: Sequence[float] = DEFAULT_RATES_HZ,
     ok = [r['rate_hz'] for r in runs
           if r['dropped'] == 0 and r['publish_rate_hz'] >= 0.95 * r['rate_hz']]
     return {'runs': runs, 'sustained_rate_hz': max(ok) if ok else 0.0,
-            'message_bytes': len(bag.imu_cdr(1))}
+            'message_bytes': len(imu_cdr(1))}
 
 
 def bags_section(options: argparse.Namespace) -> list:
@@ -141,7 +152,7 @@ def bags_section(options: argparse.Namespace) -> list:
              'value': float(sustained), 'unit': 'msgs/s'},
             {'item': 'rwbike analyze per recorded minute', 'value': analysis['s_per_minute'],
              'unit': 's/min'},
-            {'item': 'reading + series alone (bag.run_series)', 'value': reading['s_per_minute'],
+            {'item': 'reading + series alone (run_series)', 'value': reading['s_per_minute'],
              'unit': 's/min'},
             {'item': 'bag writer alone (no ROS)', 'value': writer['msgs_per_s'],
              'unit': 'msgs/s'},
@@ -156,12 +167,13 @@ def bags_section(options: argparse.Namespace) -> list:
             f'analysis: {minutes:g} min of a run at the contract\'s rates '
             f'({analysis["messages"]} messages, {analysis["bag_bytes"] / 1e6:.2f} MB), best '
             f'of {repeats}, divided by its length; reading + series is the bag reading part '
-            'alone (rwbike_msgs_py.bag.run_series).',
+            'alone (rwbike_bag.series.run_series).',
             f'writer: {writer["messages"]} IMU-sized messages through the MCAP writer.',
             f'ROS_DOMAIN_ID {domain}.',
         ])
     runs = Section(
         name='bags', title='bags: recorder runs (one recorder process per rate)',
-        columns=['rate_hz', 'published', 'recorded', 'dropped', 'publish_rate_hz'],
+        columns=['rate_hz', 'published', 'recorded', 'dropped', 'recorder_lost',
+                 'publish_rate_hz'],
         rows=recorder['runs'])
     return [summary, runs]

@@ -59,7 +59,7 @@ class RunResult:
         IMU runs: the filter's calibration when the plant let go
         (:func:`.checks.filter_calibration`).
     series : object
-        The bag's :class:`rwbike_msgs_py.bag.RunSeries` (not saved; for the figures).
+        The bag's :class:`rwbike_bag.series.RunSeries` (not saved; for the figures).
     """
 
     spec: RunSpec
