@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rwbike_bringup.commands.analyze import contract_run_topics
+from rwbike_bringup.analysis import contract_run_topics
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
 from rwbike_imu.kalman import KalmanConfig, TiltKalmanFilter
 from rwbike_msgs_py import bag, contract
