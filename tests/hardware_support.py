@@ -110,16 +110,6 @@ class Watcher:
                 Bool, contract.CONTROLLER_READY_TOPIC, contract.READY_QOS)
         self._ready_pub.publish(Bool(data=value))
 
-    def controller_says_ready(self) -> bool:
-        """True when a node named like the controller publishes ``controller/ready``."""
-        infos = self.probe.node.get_publishers_info_by_topic(contract.CONTROLLER_READY_TOPIC)
-        return any(i.node_name == contract.CONTROLLER_NODE for i in infos)
-
-    def filter_calibrated(self) -> bool:
-        """True once the filter publishes a calibrated estimate (not the 'not yet valid'
-        orientation variance of its start-up calibration)."""
-        return bool(self.filtered) and self.filtered[-1].orientation_covariance[0] < 1.0
-
     def imu_values(self) -> list[tuple]:
         return [(m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z,
                  m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z)

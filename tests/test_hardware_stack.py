@@ -24,11 +24,9 @@ stalled is reported as a skip with that evidence, not a failure. The same for th
 it is judged when the test saw the controller's commands arrive without a gap of more than
 ``KILL_STALL_S`` around one of the kills. A run without a stall must balance.
 
-Until the controller publishes ``controller/ready`` itself (the by-hand issue), the test
-says it for the controller, with the same rule: true while the controller is acting —
-armed without a fault (its diagnostics) on a calibrated filter estimate, and commanding —
-false otherwise (stale input while the MCU is gone); it stops as soon as a node named
-``controller`` publishes on that topic.
+The controller says ``controller/ready`` itself (true while it is armed and commanding);
+the driver holds the fake's bike until it has seen it, so the release is the real
+controller's doing.
 """
 
 from __future__ import annotations
@@ -85,7 +83,6 @@ class Stack:
         self.filter = processes.start('rwbike_imu', 'complementary_filter')
         self.controller = processes.start('rwbike_control', 'controller',
                                           params={'strategy': strategy})
-        self._ready_said = False
         self._arm = probe.node.create_client(Trigger, f'/{contract.CONTROLLER_NODE}/arm')
         self._arm_asked = 0.0
 
@@ -117,27 +114,12 @@ class Stack:
         self.link.unlink()
         return killed
 
-    def stand_in_for_ready(self) -> None:
-        """Say controller/ready as the controller will (see the module docstring)."""
-        w = self.watch
-        loop = w.diagnostics.get('controller: control loop')
-        if w.controller_says_ready() or loop is None:
-            return
-        last = loop[2]   # its latest report, periodic or on a change
-        commanding = bool(w.voltage_wall) and time.monotonic() - w.voltage_wall[-1] < 0.2
-        acting = (w.filter_calibrated() and last.get('supervisor_state') == 'ARMED'
-                  and not last.get(contract.DIAG_KEY_FAULT, '') and commanding)
-        if acting != self._ready_said:
-            w.publish_ready(acting)
-            self._ready_said = acting
-
     def run_until(self, seconds: float) -> None:
         """Spin until the fake's bike has been let go for ``seconds`` (its clock)."""
         polled = [0.0]
 
         def done():
             self.rearm_if_fallen()
-            self.stand_in_for_ready()
             now = time.monotonic()
             if now - polled[0] < CSV_POLL_S:
                 return False
