@@ -11,7 +11,8 @@ The plant holds the bike until the controller is ready; the outcome is judged fr
 ``state/true`` (the true state, on the plant's clock): upright and within 0.5° at the end
 of 20 s after the release. No wall-clock time is asserted; the waits are for conditions
 (with generous bounds, so a loaded machine only makes them slower). Also here: a plant
-restarted under a running controller, and a recorder started before the plant.
+restarted under a running controller, and a recorder started before the plant (the
+controller once the bag holds the held bike).
 """
 
 from __future__ import annotations
@@ -176,13 +177,25 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
 
 def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, ros_node,
                                                                      tmp_path):
+    # The plant holds the bike until the controller is ready, so the controller comes last,
+    # once the recorder's file holds held samples: the recorder discovers the plant on its
+    # own, which can take longer than the plant's minimum hold (it does under load).
     out = tmp_path / 'run'
     recorder = processes.start_command('recorder', record_command(out, [], '--all',
                                                                   discovery_interval_s=0.2))
     watch = Watch(ros_node)
-    controller = start(processes, 'controller', 'ideal')
-    ros_node.spin_for(GAP_S)
     plant = start(processes, 'plant')
+    mcap_file = out / f'{out.name}_0.mcap'
+    truth_topic = '/' + contract.TRUE_STATE_TOPIC
+
+    def recorded_held():
+        assert recorder.poll() is None and plant.poll() is None, processes.log_tails()
+        return (mcap_file.exists()
+                and bag.readable_messages(mcap_file).get(truth_topic, 0) > 0)
+    ros_node.spin_until(recorded_held, timeout=START_WAIT_S,
+                        what='held state/true samples in the bag\n' + processes.log_tails())
+    assert not watch.releases       # still held: nobody said controller/ready
+    controller = start(processes, 'controller', 'ideal')
     ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
                         what='the release\n' + processes.log_tails())
     release = watch.releases[0]

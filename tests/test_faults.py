@@ -21,16 +21,21 @@ import math
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import time
 
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
@@ -227,6 +232,7 @@ class LockstepRun:
                                  plant_params=plant_params)
         self.duration_s = duration_s
         self.bag_dir = tmp_path / 'run'
+        self.mcap_file = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
         self.record = record
         self.record_options = tuple(record_options)
         self.recorder = None
@@ -301,7 +307,7 @@ class LockstepRun:
         seen = {contract.TRUE_STATE_TOPIC: self.obs.truth, contract.VOLTAGE_TOPIC:
                 self.obs.voltages, contract.ESTIMATE_TOPIC: self.obs.estimates}
         want = {_abs(t): len(seen[t]) for t in self.record if t in seen}
-        mcap_file = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
+        mcap_file = self.mcap_file
         have, size = {}, [0]
 
         def written():   # (the file is read again only when it grew)
@@ -332,6 +338,26 @@ class LockstepRun:
     def logs(self) -> str:
         return '\n'.join(f'--- {n} ---\n{self.loop.log_text(n)[-3000:]}'
                          for n in self.loop.processes) + self.processes.log_tails()
+
+
+def recorded_statuses(mcap_file, name: str, sent_after_ns: int) -> list:
+    """The statuses named like ``name`` in the /diagnostics of a bag being recorded
+    (its complete chunks) that were published after ``sent_after_ns`` (system clock)."""
+    if not mcap_file.exists():
+        return []
+    topic, channels, found = _abs(contract.DIAGNOSTICS_TOPIC), set(), []
+    with open(mcap_file, 'rb') as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel) and record.topic == topic:
+                    channels.add(record.id)
+                elif (isinstance(record, Message) and record.channel_id in channels
+                      and record.publish_time > sent_after_ns):
+                    found += [s for s in deserialize_message(record.data, DiagnosticArray)
+                              .status if name in s.name]
+        except (McapError, ValueError, EOFError, struct.error):
+            pass   # the chunk being written: what came before it counts
+    return found
 
 
 def read_bag(path, topics=None) -> list[bag.BagMessage]:
@@ -380,11 +406,29 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FAULT']
         ros_node.spin_until(fault, timeout=WAIT_S, what='the stale fault')
         seen_before_restart = list(obs.imu_stamps)
+        # Simulated time stands still until the recorder hears the restarted filter: each
+        # pair of processes discovers each other on its own (milliseconds to seconds here),
+        # and a recorder that found the new filter only after the run had ended would not
+        # have its samples. Its /diagnostics (a wall-clock timer, sent without input) in the
+        # bag say the recorder and the filter have matched.
+        run.loop.pause('plant')
+        restarted_ns = time.time_ns()
         # Restarted under a balancing bike, the filter must not calibrate again: a new
         # calibration would wait for a bike at rest, and the controller does not act on a
         # calibrating filter (docs/nodes.md). So, as a user would, without it.
         processes.start_command('imu_filter_restarted', run.loop.commands['imu_filter']
                                 + ['-p', 'calibration_duration_s:=0.0'])
+        size = [0]
+
+        def restarted_in_bag():   # (the file is read again only when it grew)
+            grown = run.mcap_file.exists() and run.mcap_file.stat().st_size != size[0]
+            if grown:
+                size[0] = run.mcap_file.stat().st_size
+            return grown and recorded_statuses(run.mcap_file, 'complementary filter',
+                                               restarted_ns)
+        ros_node.spin_until(restarted_in_bag, timeout=2 * WAIT_S,
+                            what='the restarted filter in the bag')
+        run.loop.resume('plant')
 
         def rearmed():
             k_f = fault()[0]

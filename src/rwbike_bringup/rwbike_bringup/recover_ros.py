@@ -5,13 +5,14 @@
 (``mode:=lockstep``), the controller and, for imu sensing, the filter, as installed
 executables. A probe node in this process (:class:`rwbike_bringup.probe.Probe`) listens to
 ``/diagnostics`` only, so it cannot stand in for the controller when the plant counts
-subscribers before it starts the run (``wait_for``). The plant reports its state every
-:data:`PLANT_DIAG_PERIOD_S` of wall time and at the end (``phase: finished``); the
-controller its counters. A run is *recovered* when the plant's reported ``|tilt|`` stays
-within the offline criterion's band (0.25°) over the run's last second and at its end, and
-the controller counted no fall; a run is stopped as soon as a report shows the bike beyond
-the fall limit (25°). A run in which the controller computed a tick without its
-samples (``stale_ticks``) is not a clean lockstep run and is run again.
+subscribers before it starts the run (``wait_for``). The plant (and the filter) start first
+and the controller once the probe has heard the plant, so that the probe sees the run to
+its end. The plant reports its state every :data:`PLANT_DIAG_PERIOD_S` of wall time and at
+the end (``phase: finished``); the controller its counters. A run is *recovered* when the
+plant's reported ``|tilt|`` stays within the offline criterion's band (0.25°) over the
+run's last second and at its end, and the controller counted no fall; a run is stopped as
+soon as a report shows the bike beyond the fall limit (25°). A run in which the controller
+computed a tick without its samples (``stale_ticks``) is not a clean lockstep run and is run again.
 
 :func:`ros_limit` bisects :func:`lockstep_run` over a bracket (near the offline figure, so
 that few runs are needed: each takes several seconds of wall time); :func:`ros_section` is
@@ -141,7 +142,21 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
                    if 'tilt_rad' in r)
 
     try:
-        loop.start()
+        # The plant first: it cannot start the run without the controller, and the probe
+        # must hear it before the run, since each pair of processes discovers each other on
+        # its own (from milliseconds to seconds here): a plant whose /diagnostics never
+        # matched the probe runs and ends unheard (no final report).
+        loop.start(*[name for name in loop.commands if name != 'controller'])
+        heard = probe.wait(lambda: plant_reports or any(p.poll() is not None
+                                                        for p in loop.processes.values()),
+                           RUN_TIMEOUT_S)
+        if not plant_reports:
+            tails = loop.log_tails(800)
+            raise RosLoopError(f'lockstep {strategy}/{sensing} from {tilt_deg:g} deg: the '
+                               f'plant\'s /diagnostics never reached the probe '
+                               f'({"a process ended" if heard else "timed out"}); the last '
+                               f'lines of each process:\n{tails}')
+        loop.start('controller')
         ended = probe.wait(lambda: fallen() or any(p.poll() is not None
                                                    for p in loop.processes.values()),
                            RUN_TIMEOUT_S)
