@@ -12,17 +12,17 @@ come to the simulated plant's is judged where it is deterministic, in virtual ti
 (test_fake_mcu_core.py, rwbike_bringup.hardware_loop): a realtime comparison on a loaded
 2-core machine would fail by chance.
 
-A realtime run is only evidence when the loop ran in real time. When the MCU's record
-shows a gap of more than ``MAX_STALL_S`` (30 ms from 3°, 50 ms from 2°) between two motor
-commands, or the controller
-reported stale input while the bike was free, the host stalled the loop (seen here at a
+The outcome is judged first. A run that balanced is evidence whatever the host did. A
+run that did not balance fails the test, unless the host stalled the loop: a gap of more
+than ``MAX_STALL_S`` (30 ms from 3°, 50 ms from 2°) between two motor commands in the MCU's
+record, or stale input reported by the controller while the bike was free (seen here at a
 load average of 12 on 2 cores: commands up to a second apart, and the bike down; from 3°,
-at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too): the run
-is made again (from 3° a new stack, after the reconnection a new fake MCU), up to
-``ATTEMPTS`` times; a tilt whose every attempt
-stalled is reported as a skip with that evidence, not a failure. The same for the 250 ms:
-it is judged when the test saw the controller's commands arrive without a gap of more than
-``KILL_STALL_S`` around one of the kills. A run without a stall must balance.
+at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too). Such a run is
+made again (from 3° a new stack, after the reconnection a new fake MCU), up to
+``ATTEMPTS`` times; a tilt whose every attempt stalled and fell is reported as a skip with
+that evidence, not a failure. The same for the 250 ms: a delay within it passes; a longer
+one fails unless the test saw the controller's commands stop for more than
+``KILL_STALL_S`` around that kill.
 
 The controller says ``controller/ready`` itself (true while it is armed and commanding);
 the driver holds the fake's bike until it has seen it, so the release is the real
@@ -65,6 +65,8 @@ KILL_STALL_S = 0.15
 ATTEMPTS = 2
 CSV_POLL_S = 0.2     # how often the test reads the fake's CSV while it waits
 STALE_BOUND_S = 0.25
+#: Commands (100 Hz) that show the controller at 0 V while the MCU is gone.
+ZERO_RUN = 30
 
 
 class Stack:
@@ -154,17 +156,20 @@ class Stack:
         self.watch.close()
 
 
-def judge(stack: Stack, rows: list[dict], label: str) -> None:
+def failure(stack: Stack, rows: list[dict], label: str) -> str | None:
+    """Why the run did not balance (it went beyond its start, or did not settle), or None."""
     t = np.array([float(r['time_s']) for r in rows])
     t -= t[0]
     tilt = np.array([tilt_deg(r) for r in rows])
-    logs = stack.processes.log_tails()
     top = np.abs(tilt).max()
-    assert top < stack.tilt + 0.5, f'{label}: |tilt| up to {top:.2f}°\n{logs}'
+    if top >= stack.tilt + 0.5:
+        return f'{label}: |tilt| up to {top:.2f}°'
     tail = np.abs(tilt[t >= t[-1] - 1.0]).max()
-    assert tail < SETTLED_DEG, f'{label}: |tilt| {tail:.3f}° in the last second\n{logs}'
+    if tail >= SETTLED_DEG:
+        return f'{label}: |tilt| {tail:.3f}° in the last second'
     c = criteria.evaluate(t[t <= 3.0], np.radians(tilt[t <= 3.0]))
     print(f'{label}: {c.as_dict()}')
+    return None
 
 
 def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | None:
@@ -178,29 +183,37 @@ def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | 
     w.wait(lambda: w.driver_value('connected') == 'False', 'the driver seeing the loss')
     stale_ns, values = stale_report()
     assert values['voltage_last_v'] == '0', values
-    w.probe.spin_for(0.3)
+    # 0 V from then on: once the commands that were on their way have come (a run of
+    # ZERO_RUN at 0 V), the next ZERO_RUN are all 0 V too.
+    w.wait(lambda: len(w.voltages) >= ZERO_RUN
+           and not any(w.voltages[-ZERO_RUN:]), f'{ZERO_RUN} commands at 0 V')
     since = len(w.voltages)
-    w.probe.spin_for(0.3)
-    assert w.voltages[since:] and all(v == 0.0 for v in w.voltages[since:])
-    arrivals = [a for a in w.voltage_wall if a >= killed - 0.2][:40]
-    gaps = np.diff(arrivals)
-    if len(gaps) and gaps.max() > KILL_STALL_S:
-        return f'not judged: the commands stopped for {gaps.max() * 1e3:.0f} ms around the kill'
+    w.wait(lambda: len(w.voltages) >= since + ZERO_RUN, f'{ZERO_RUN} more commands')
+    assert all(v == 0.0 for v in w.voltages[since:]), w.voltages[since:]
     last_sample_ns = max(convert.stamp_to_ns(m.header.stamp) for m in w.filtered)
     delay_s = (stale_ns - last_sample_ns) * 1e-9
-    assert delay_s <= STALE_BOUND_S, f'0 V only {delay_s:.3f} s after the last sample'
-    return None
+    if delay_s <= STALE_BOUND_S:
+        return None
+    arrivals = [a for a in w.voltage_wall if a >= killed - 0.2][:40]
+    gaps = np.diff(arrivals)
+    assert len(gaps) and gaps.max() > KILL_STALL_S, \
+        f'0 V only {delay_s:.3f} s after the last sample\n{stack.processes.log_tails()}'
+    return (f'not judged: 0 V {delay_s:.3f} s after the last sample, and the commands '
+            f'stopped for {gaps.max() * 1e3:.0f} ms around the kill')
 
 
 def balance(stack: Stack, tilt: float, label: str) -> str | None:
-    """One run of a new fake MCU held at ``tilt``: judged, or why it was not (a stall)."""
+    """One run of a new fake MCU held at ``tilt``: None if it balanced; why it is not
+    evidence if it did not and the host stalled it; a failed test otherwise."""
     stack.start_fake(tilt)
     stack.run_until(RUN_S)
     rows = stack.free_rows()
+    failed = failure(stack, rows, f'{label} from {tilt:g}° (MCU {stack.runs})')
+    if failed is None:
+        return None
     stall = stack.stall(rows)
-    if stall is None:
-        judge(stack, rows, f'{label} from {tilt:g}° (MCU {stack.runs})')
-    return stall
+    assert stall is not None, f'{failed}\n{stack.processes.log_tails()}'
+    return f'{failed}, after {stall}'
 
 
 @pytest.mark.parametrize('strategy', STRATEGIES)
@@ -221,7 +234,7 @@ def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_nod
             break
         stack.stop()
     else:
-        pytest.skip(f'3°: the host stalled every attempt: {stalls}')
+        pytest.skip(f'3°: every attempt stalled and fell: {stalls}')
     # Kill the MCU; a new one on the same link, from 2° (after a reconnection the filter
     # starts again from the accelerometer, ~0.2° of noise: 3° leaves no margin for it).
     w = stack.watch
@@ -235,7 +248,7 @@ def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_nod
             if stalls[-1] is None:
                 break
         else:
-            not_judged.append(f'2°: the host stalled every attempt: {stalls}')
+            not_judged.append(f'2°: every attempt stalled and fell: {stalls}')
         if None not in stale_checks:   # every kill fell on a stall: the 250 ms not judged
             not_judged += stale_checks
         # The driver, the filter and the controller were never restarted. (A fake stalled
