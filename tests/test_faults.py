@@ -405,7 +405,6 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         def fault():
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FAULT']
         ros_node.spin_until(fault, timeout=WAIT_S, what='the stale fault')
-        seen_before_restart = list(obs.imu_stamps)
         # Simulated time stands still until the recorder hears the restarted filter: each
         # pair of processes discovers each other on its own (milliseconds to seconds here),
         # and a recorder that found the new filter only after the run had ended would not
@@ -451,9 +450,11 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
     # From the last sample of the dead filter on (stamp, as the test saw it): the same, plus
     # at most one IMU period by which that sample can reach the controller after its stamp
     # (the plant may publish the next raw sample and its /clock meanwhile), and one more if
-    # the test missed the sample the filter sent as it died.
-    t_last_imu = max(seen_before_restart)
+    # the test missed the sample the filter sent as it died. (Taken at the end: the test's
+    # queue may still hold the dead filter's samples when it sees the fault. The restarted
+    # filter's samples come after the plant resumed, past t_f.)
     t_f = START_NS + k_f * PERIOD_NS
+    t_last_imu = max(t for t in obs.imu_stamps if t <= t_f)
     assert 0 < (t_f - t_last_imu) * 1e-9 <= STALE_TIMEOUT_S + PERIOD_S + 2 * IMU_PERIOD_S
     assert all(v == 0.0 for v in obs.voltages[k_f:k_r]), obs.voltages[k_f:k_r]
     assert obs.voltages[k_f - 1] != 0.0
