@@ -18,6 +18,7 @@ controller once the bag holds the held bike).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -160,15 +161,16 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
     # The controller loses its inputs: it stops driving and says it is not ready.
     ros_node.spin_until(lambda: watch.ready and watch.ready[-1] is False, timeout=RUN_WAIT_S,
                         what='controller/ready false after the plant went away')
-    seen = len(watch.truth)
+    restarted_ns = time.time_ns()   # the new plant's clock (realtime: the system clock)
     start(processes, 'plant')
     ros_node.spin_until(lambda: len(watch.releases) >= 2, timeout=START_WAIT_S,
                         what='the second plant letting go\n' + processes.log_tails())
     second = watch.releases[1]
     assert second > first and watch.held_s[1] >= DEFAULT_MIN_HOLD_S
     # Held samples of the new plant that reached the test (discovery of the new process may
-    # take longer than the hold) are the bike at rest at its initial state.
-    restarted = [x for t, x in watch.truth[seen:] if t < second]
+    # take longer than the hold) are the bike at rest at its initial state. (Told by their
+    # stamps: the old plant's last samples may still have been queued in the test.)
+    restarted = [x for t, x in watch.truth if restarted_ns <= t < second]
     assert all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in restarted)
     end = wait_balanced(processes, ros_node, watch, second)
     assert np.abs(end).max() < UPRIGHT_DEG, processes.log_tails()
