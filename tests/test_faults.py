@@ -412,11 +412,12 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         # bag say the recorder and the filter have matched.
         run.loop.pause('plant')
         restarted_ns = time.time_ns()
-        # Restarted under a balancing bike, the filter must not calibrate again: a new
-        # calibration would wait for a bike at rest, and the controller does not act on a
-        # calibrating filter (docs/nodes.md). So, as a user would, without it.
+        # Restarted under a balancing bike, the filter must be valid at once: the controller
+        # does not act on a filter still learning its bias (docs/nodes.md). So, as a user
+        # would, the complementary filter without its calibration.
         processes.start_command('imu_filter_restarted', run.loop.commands['imu_filter']
-                                + ['-p', 'calibration_duration_s:=0.0'])
+                                + ['-p', 'estimator:=complementary',
+                                   '-p', 'calibration_duration_s:=0.0'])
         size = [0]
 
         def restarted_in_bag():   # (the file is read again only when it grew)
