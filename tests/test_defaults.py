@@ -11,12 +11,14 @@ The plant holds the bike until the controller is ready; the outcome is judged fr
 ``state/true`` (the true state, on the plant's clock): upright and within 0.5° at the end
 of 20 s after the release. No wall-clock time is asserted; the waits are for conditions
 (with generous bounds, so a loaded machine only makes them slower). Also here: a plant
-restarted under a running controller, and a recorder started before the plant.
+restarted under a running controller, and a recorder started before the plant (the
+controller once the bag holds the held bike).
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -24,7 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from rwbike_bag.reader import read_messages
+from rwbike_bag.reader import read_messages, readable_messages
 from rwbike_bringup.analysis import analyze_bag
 from rwbike_bringup.recorder import record_command
 from rwbike_msgs_py import contract, convert
@@ -160,15 +162,16 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
     # The controller loses its inputs: it stops driving and says it is not ready.
     ros_node.spin_until(lambda: watch.ready and watch.ready[-1] is False, timeout=RUN_WAIT_S,
                         what='controller/ready false after the plant went away')
-    seen = len(watch.truth)
+    restarted_ns = time.time_ns()   # the new plant's clock (realtime: the system clock)
     start(processes, 'plant')
     ros_node.spin_until(lambda: len(watch.releases) >= 2, timeout=START_WAIT_S,
                         what='the second plant letting go\n' + processes.log_tails())
     second = watch.releases[1]
     assert second > first and watch.held_s[1] >= DEFAULT_MIN_HOLD_S
     # Held samples of the new plant that reached the test (discovery of the new process may
-    # take longer than the hold) are the bike at rest at its initial state.
-    restarted = [x for t, x in watch.truth[seen:] if t < second]
+    # take longer than the hold) are the bike at rest at its initial state. (Told by their
+    # stamps: the old plant's last samples may still have been queued in the test.)
+    restarted = [x for t, x in watch.truth if restarted_ns <= t < second]
     assert all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in restarted)
     end = wait_balanced(processes, ros_node, watch, second)
     assert np.abs(end).max() < UPRIGHT_DEG, processes.log_tails()
@@ -177,13 +180,25 @@ def test_a_plant_restarted_under_a_running_controller_is_balanced_again(processe
 
 def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, ros_node,
                                                                      tmp_path):
+    # The plant holds the bike until the controller is ready, so the controller comes last,
+    # once the recorder's file holds held samples: the recorder discovers the plant on its
+    # own, which can take longer than the plant's minimum hold (it does under load).
     out = tmp_path / 'run'
     recorder = processes.start_command('recorder', record_command(out, [], '--all',
                                                                   discovery_interval_s=0.2))
     watch = Watch(ros_node)
-    controller = start(processes, 'controller', 'ideal')
-    ros_node.spin_for(GAP_S)
     plant = start(processes, 'plant')
+    mcap_file = out / f'{out.name}_0.mcap'
+    truth_topic = '/' + contract.TRUE_STATE_TOPIC
+
+    def recorded_held():
+        assert recorder.poll() is None and plant.poll() is None, processes.log_tails()
+        return (mcap_file.exists()
+                and readable_messages(mcap_file).get(truth_topic, 0) > 0)
+    ros_node.spin_until(recorded_held, timeout=START_WAIT_S,
+                        what='held state/true samples in the bag\n' + processes.log_tails())
+    assert not watch.releases       # still held: nobody said controller/ready
+    controller = start(processes, 'controller', 'ideal')
     ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
                         what='the release\n' + processes.log_tails())
     release = watch.releases[0]
