@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from rwbike_imu.complementary import FilterConfig
 from rwbike_plant import model, sensors
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S, HoldRelease
-from rwbike_plant.plant_core import LockstepPlant, PlantCore, RealtimePlant
+from rwbike_plant.plant_core import PlantCore
+from rwbike_plant.plant_drivers import LockstepPlant, RealtimePlant
 
 START = 1_000_000_000
 MS = 1_000_000

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rwbike_plant import model, plant_core, sensors
-from rwbike_plant.plant_core import LockstepPlant, PlantCore, RealtimePlant
+from rwbike_plant.plant_core import PlantCore
+from rwbike_plant.plant_drivers import LockstepPlant, RealtimePlant
 
 G = 9.81
 RATES = {'imu': 200.0, 'encoder': 100.0, 'truth': 100.0}

@@ -5,7 +5,7 @@ assumption). This loop gives it what the controller node sees with ``sensing:=im
 tilt and tilt rate of a tilt estimator (:mod:`rwbike_imu.estimators`) fed by the simulated
 IMU (:class:`rwbike_plant.sensors.ImuModel`: noise, gyro bias, mount height), and the wheel
 angle and speed of the encoder model — with the plant node's defaults. The timing is the
-lockstep protocol's, through :class:`rwbike_plant.plant_core.LockstepPlant`: at each
+lockstep protocol's, through :class:`rwbike_plant.plant_drivers.LockstepPlant`: at each
 control instant ``t_k`` every stream has a sample stamped ``t_k``; the estimator has seen
 every IMU sample up to it; the command is held over ``[t_k, t_k + δ)``.
 
@@ -30,9 +30,11 @@ import numpy as np
 
 from rwbike_imu.complementary import RejectedSampleError
 from rwbike_imu.estimators import make_estimator
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import sensors
 from rwbike_plant.model import BikeParameters
-from rwbike_plant.plant_core import LockstepPlant, PlantCore, Samples, period_ns
+from rwbike_plant.plant_core import PlantCore, Samples, period_ns
+from rwbike_plant.plant_drivers import LockstepPlant
 
 from .closed_loop import Trajectory, prepare_run
 from .criteria import DEFAULT_WINDOW_S, Criteria
@@ -157,7 +159,7 @@ def _feed(estimator, rec: _Recorder, stamp_ns: int, imu: sensors.ImuSample, true
 def simulate_sensed(strategy: Strategy | str, x0, sensing: str = 'imu',
                     estimator: str = 'kalman', estimator_settings: dict | None = None,
                     duration_s: float = 3.0, params: BikeParameters | None = None,
-                    control_period_s: float = 0.01, physics_step_s: float = 0.001,
+                    control_period_s: float = CONTROL_PERIOD_S, physics_step_s: float = 0.001,
                     voltage_limit_v: float = 12.0, sensor_setup: SensorSetup | None = None,
                     hold_s: float = DEFAULT_HOLD_S) -> SensedRun:
     """Run the closed loop of a strategy on the nonlinear plant through the robot's sensors.

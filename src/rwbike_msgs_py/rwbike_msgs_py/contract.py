@@ -1,4 +1,4 @@
-"""The rwbike interface contract: topic names, QoS profiles, frames and joint names.
+"""The rwbike interface contract: topic names, QoS profiles, frames, joints, control period.
 
 Every node takes its names and QoS from here and nowhere else. All topic names are relative
 (no leading slash) except the two that ROS 2 defines as global (``/clock`` and
@@ -6,6 +6,13 @@ Every node takes its names and QoS from here and nowhere else. All topic names a
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# The control period δ shared by plant and controller (defined without ROS, for the cores).
+from rwbike_msgs_py.timing import (  # noqa: F401 (part of the contract)
+    CONTROL_PERIOD_PARAM,
+    CONTROL_PERIOD_RANGE_S,
+    CONTROL_PERIOD_S,
+)
 
 # Topics (see docs/nodes.md and DESIGN.md's table).
 IMU_RAW_TOPIC = 'imu/data_raw'          # sensor_msgs/Imu, plant/driver -> filter

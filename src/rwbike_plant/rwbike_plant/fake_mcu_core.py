@@ -4,7 +4,7 @@
 handed in (integer nanoseconds of the host's monotonic clock: the physical world's time):
 
 - the bike is the simulated plant's physics (:class:`rwbike_plant.plant_core.PlantCore`
-  and :class:`~rwbike_plant.plant_core.RealtimePlant`, the sensor models of
+  and :class:`~rwbike_plant.plant_drivers.RealtimePlant`, the sensor models of
   :mod:`rwbike_plant.sensors`); until the host first arms the MCU it is held still at
   its initial state, as a hand would hold it: the samples are those of a bike at rest
   there (tilt acceleration 0), so a filter can calibrate on them;
@@ -31,7 +31,8 @@ import numpy as np
 from rwbike_plant import protocol
 from rwbike_plant import protocol_units as units
 from rwbike_plant.model import BikeParameters
-from rwbike_plant.plant_core import PlantCore, RealtimePlant, Samples, period_ns
+from rwbike_plant.plant_core import PlantCore, Samples, period_ns
+from rwbike_plant.plant_drivers import RealtimePlant
 from rwbike_plant.sensors import EncoderModel, ImuModel
 
 _U32 = 1 << 32

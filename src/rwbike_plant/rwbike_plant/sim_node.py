@@ -1,66 +1,36 @@
 """The simulated plant: ``ros2 run rwbike_plant sim`` (node ``plant``).
 
-It integrates the nonlinear model (:mod:`rwbike_plant.plant_core`) and publishes what the
-robot's sensors would: ``imu/data_raw`` (:mod:`rwbike_plant.sensors`),
-``wheel/joint_states`` (the encoder), ``state/true`` (ground truth) and ``/diagnostics``;
-it applies ``motor/voltage_cmd`` (clipped to ``supply_voltage_v``, zero-order hold) and
-pushes from ``disturbance/push`` (``convert.push_msg``: ``torque.x`` in N m, starting at the
-header stamp or on receipt, lasting ``push_duration_s``).
+It integrates the nonlinear model (:mod:`rwbike_plant.plant_core`, stepped by
+:mod:`rwbike_plant.plant_drivers`) and publishes what the robot's sensors would:
+``imu/data_raw`` (:mod:`rwbike_plant.sensors`), ``wheel/joint_states`` (the encoder),
+``state/true`` (ground truth) and ``/diagnostics``; it applies ``motor/voltage_cmd``
+(clipped to ``supply_voltage_v``, zero-order hold) and pushes from ``disturbance/push``; the
+``~/reset`` service puts the bike back into its initial state. Topics, parameters,
+diagnostics and the rules below in full: ``docs/nodes.md`` ("plant").
 
-The held bike. By default (``hold_until_controller:=true``) the plant starts with the bike
-held still at its initial state, as a hand on the real robot (:mod:`rwbike_plant.hold`):
-it publishes the samples of a bike at rest at the normal rates with time going on — so a
-recorder has the run from its first sample and the IMU filter calibrates its gyro bias —
-and lets go only once the controller is ready to act: it has seen ``controller/ready``
-True (``contract.READY_QOS``, latched, so a controller started long before works the same)
-and a motor command after it, and it has held for at least ``min_hold_s`` (default 1.5 s:
-the filter's 1 s calibration and a margin); in realtime also ``SETTLE_S`` (1 s) without a
-new subscriber on its sensor topics, so a recorder started first that discovers the plant
-late still gets held samples. The release is logged and reported on
-``/diagnostics`` at that instant, stamped with it (``released_at_s``, exact seconds: the
-bag analysis takes it as t_0). A plant that never sees a ready controller holds the bike
-for ever and says so once a second (``phase: holding``, WARN after ``min_hold_s``).
-``hold_until_controller:=false`` lets go at once (the bike falls unless a controller is
-already acting).
+The held bike: by default the plant starts with the bike held still at its initial state
+(a hand on the robot, :mod:`rwbike_plant.hold`), publishing the samples of a bike at rest
+with time going on, and lets go once the controller is ready (``controller/ready`` True and
+a command after it) and it has held for ``min_hold_s``; the release is logged and reported
+on ``/diagnostics`` at that instant (``released_at_s``).
 
 ``mode:=realtime`` (default): the model follows the wall clock; a steady timer at the IMU
 rate integrates the elapsed time, a command is applied from its receipt, and the command
-watchdog (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V from the instant no
-command has come for ``command_timeout_s`` (default 0.1 s) until the next one; the
-diagnostics say so (``watchdog_active``, the plant-clock times ``last_command_time_s`` and
-``watchdog_tripped_at_s``). The release is at the arrival of the command that completes
-the rule above.
+watchdog (:class:`rwbike_plant.watchdog.CommandWatchdog`) applies 0 V once no command has
+come for ``command_timeout_s``.
 
 ``mode:=lockstep``: the plant owns time and publishes ``/clock`` (docs/architecture.md): it
-waits for the controller on the graph (``wait_for``), publishes the samples stamped ``t_k``
-then ``/clock = t_k``, waits for one voltage command (re-publishing ``/clock`` every 50 ms of
-wall time), integrates the period publishing the samples inside it (each followed by its
-``/clock``), and repeats. The first periods are held (commands answered, time going on, the
-bike still); the release is at the boundary ``start_time_s + min_hold_s`` when the
-controller was ready by then (else at the first boundary after it is), so runs stay
-deterministic. ``duration_s > 0`` ends the run cleanly after that much simulated time from
-the release. Every stream has a sample at each period boundary. A push in lockstep starts
-at the period integrated next (or at its stamp, if later); a push while the bike is held
-has no effect.
-
-The ``~/reset`` service (``std_srvs/Trigger``) puts the bike back into its initial state
-(``initial_*`` parameters) at the current time, as a hand setting it upright: time goes on,
-pending pushes are dropped. In lockstep it takes effect from the period integrated next.
+waits for the controller on the graph (``wait_for``) and checks that it runs on the same
+``control_period_s`` (:mod:`rwbike_plant.period_check`; it does not start otherwise),
+publishes the samples stamped ``t_k`` then ``/clock = t_k``, waits for one voltage command
+(re-publishing ``/clock`` every 50 ms of wall time), integrates the period publishing the
+samples inside it (each followed by its ``/clock``), and repeats; ``duration_s > 0`` ends
+the run cleanly after that much simulated time from the release.
 
 Design: everything runs in callbacks of one single-threaded executor on the main thread —
 steady-clock timers (immune to ``use_sim_time``: the plant drives sim time, it must not wait
 on it) and the command subscription, which integrates a period when the command arrives.
-Nothing blocks, so a stop request is served at once. Ctrl-C and SIGTERM, however many, end
-the spin between two callbacks and the process with status 0, as the end of a run with
-``duration_s > 0`` does (:func:`rwbike_msgs_py.entry.run_node`).
-
-Parameters are declared with descriptors (``ros2 param describe plant <name>``). Read-only
-at run time: ``mode``, ``preset``, the initial state, the rates, the physics step, the
-lockstep timing, ``duration_s``, ``noise_seed``, ``encoder_counts_per_rev``, ``wait_for``,
-``hold_until_controller``, ``min_hold_s`` and ``diagnostics_period_s``. Changeable at run
-time (validated first, applied from the next integration step): the model parameters,
-``supply_voltage_v``, ``push_duration_s``, ``command_timeout_s`` and the IMU's height, bias
-and noise.
+Nothing blocks, so a stop request is served at once (:func:`rwbike_msgs_py.entry.run_node`).
 """
 
 from __future__ import annotations
@@ -84,12 +54,9 @@ from std_srvs.srv import Trigger
 from rwbike_msgs_py import contract, convert, entry, params
 from rwbike_plant import sensors, sim_params
 from rwbike_plant.hold import HoldRelease
-from rwbike_plant.plant_core import (
-    LockstepPlant,
-    PlantCore,
-    RealtimePlant,
-    Samples,
-)
+from rwbike_plant.period_check import PeriodCheck
+from rwbike_plant.plant_core import PlantCore, Samples
+from rwbike_plant.plant_drivers import LockstepPlant, RealtimePlant
 from rwbike_plant.sim_params import MODEL_FIELDS, bike_parameters
 
 #: Wall time between re-published /clock messages while a lockstep period waits (s).
@@ -147,8 +114,8 @@ class PlantNode(Node):
         self.hold = HoldRelease(start_ns, p['min_hold_s'],
                                 settle_s=SETTLE_S if self.mode == 'realtime' else 0.0)
         if self.mode == 'lockstep':
-            self.lockstep = LockstepPlant(self.core, p['control_period_s'], p['duration_s'],
-                                          hold=hold)
+            self.lockstep = LockstepPlant(self.core, p[contract.CONTROL_PERIOD_PARAM],
+                                          p['duration_s'], hold=hold)
             self.realtime = None
         else:
             self.lockstep = None
@@ -174,6 +141,9 @@ class PlantNode(Node):
                            if self.mode == 'lockstep' else None)
         self._voltage_sub = self.create_subscription(Float64, contract.VOLTAGE_TOPIC,
                                                      self._on_voltage, contract.COMMAND_QOS)
+        self._period_check = PeriodCheck(self, self._voltage_sub.topic_name,
+                                         p[contract.CONTROL_PERIOD_PARAM])
+        self._refusal = ''   # why the lockstep run does not start ('' if it may)
         self.create_subscription(WrenchStamped, contract.DISTURBANCE_TOPIC, self._on_push,
                                  contract.STREAM_QOS)
         self.create_subscription(Bool, contract.CONTROLLER_READY_TOPIC, self._on_ready,
@@ -204,7 +174,7 @@ class PlantNode(Node):
         self.get_logger().info(
             f'plant: {self.mode}, preset {p["preset"]}, tilt {p["initial_tilt_deg"]:g} deg, '
             f'IMU {p["imu_rate_hz"]:g} Hz, encoder {p["encoder_rate_hz"]:g} Hz'
-            + (f', period {p["control_period_s"]:g} s from t = {p["start_time_s"]:g} s'
+            + (f', period {p[contract.CONTROL_PERIOD_PARAM]:g} s from t = {p["start_time_s"]:g} s'
                if self.mode == 'lockstep' else '')
             + ('; holding the bike until the controller is ready (controller/ready, then a '
                f'command) and for at least {p["min_hold_s"]:g} s' if hold else
@@ -275,13 +245,21 @@ class PlantNode(Node):
         return {'ideal': ideal, 'imu': imu, 'auto': ideal or imu}[self._wait_for]
 
     def _controller_settled(self, now: float) -> bool:
-        """Whether the controller has been on the graph for ``SETTLE_S`` (wall clock)."""
+        """Whether the controller has been on the graph for ``SETTLE_S`` (wall clock) and
+        runs on this plant's control period."""
         if not self._controller_present():
             self._matched_since = None
+            self._period_check.forget()
             return False
         if self._matched_since is None:
             self._matched_since = now
-        return now - self._matched_since >= SETTLE_S
+        refusal = self._period_check.poll(now)
+        if refusal is not None and refusal != self._refusal:
+            self._refusal = refusal
+            if refusal:
+                self.get_logger().error(f'not starting the run: {refusal}')
+                self._publish_diagnostics()
+        return refusal == '' and now - self._matched_since >= SETTLE_S
 
     def _on_lockstep_timer(self) -> None:
         now = time.monotonic()
@@ -448,6 +426,8 @@ class PlantNode(Node):
         status = self.realtime.watchdog_status() if self.realtime is not None else None
         watchdog = self.realtime is not None and self.realtime.watchdog_active
         level, message = 'OK', self.phase
+        if self.phase == 'waiting for controller' and self._refusal:
+            level, message = 'ERROR', f'not starting the run: {self._refusal}'
         if self.mode == 'lockstep' and self.phase == 'running':
             message = f'running, waiting for the command at t = {self.core.t_ns * 1e-9:.3f} s'
         if watchdog and status.tripped:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from rwbike_msgs_py import contract
 from rwbike_msgs_py.params import ParameterRules
 from rwbike_plant import model, sensors
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
@@ -87,8 +88,11 @@ def declare(r: ParameterRules) -> None:
         r.declare(f'{stream}_rate_hz', rate, f'Sample rate of {what} (Hz); in lockstep '
                   'there is also a sample at every control period boundary',
                   range=(0.0, 10000.0), min_exclusive=True, read_only=True)
-    r.declare('control_period_s', 0.01, 'Lockstep: control period (s), one command each',
-              range=(0.0, 1.0), min_exclusive=True, read_only=True)
+    r.declare(contract.CONTROL_PERIOD_PARAM, contract.CONTROL_PERIOD_S, 'Lockstep: control '
+              'period δ (s), one command each. The same parameter as the controller\'s: '
+              'before the first period the plant checks that the controller has the same '
+              'value, and does not start otherwise', range=contract.CONTROL_PERIOD_RANGE_S,
+              min_exclusive=True, read_only=True)
     r.declare('start_time_s', 1.0, 'Lockstep: simulated time of the first period (s)',
               range=(0.0, 1e6), read_only=True)
     r.declare('duration_s', 0.0, 'Stop cleanly after this much simulated time (s); '

@@ -1,7 +1,7 @@
 """The offline closed loop with IMU sensing: the lockstep loop's cores in one process (no ROS).
 
 What the ROS loop does in lockstep with ``sensing:=imu``, composed from the same pure cores
-the nodes wrap: the plant (:class:`rwbike_plant.plant_core.LockstepPlant` with its IMU and
+the nodes wrap: the plant (:class:`rwbike_plant.plant_drivers.LockstepPlant` with its IMU and
 encoder models and seeded noise), the complementary filter
 (:class:`rwbike_imu.complementary.ComplementaryFilter`), and the controller's state
 (filtered tilt and tilt rate, encoder wheel angle and speed, all stamped ``t_k``). The
@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import sensors
 from rwbike_plant.model import BikeParameters, check_positive, check_state
-from rwbike_plant.plant_core import LockstepPlant, PlantCore, Samples
+from rwbike_plant.plant_core import PlantCore, Samples
+from rwbike_plant.plant_drivers import LockstepPlant
 
 from ..strategies import Strategy
 
@@ -96,7 +98,7 @@ class SensedRun:
 
 
 def simulate_imu(strategy: Strategy, x0, duration_s: float, params: BikeParameters,
-                 control_period_s: float = 0.01, voltage_limit_v: float = 12.0,
+                 control_period_s: float = CONTROL_PERIOD_S, voltage_limit_v: float = 12.0,
                  noise_seed: int = 0, sensors_setup: SensorSetup | None = None,
                  physics_step_s: float = 0.001) -> SensedRun:
     """Run ``strategy`` on the plant ``params`` with IMU sensing, as the lockstep loop does.
