@@ -82,7 +82,7 @@ def test_core_rows_can_be_chosen_and_lqr_is_always_there():
     (('--lockstep-duration-s', 'nan'), "must be a number of seconds from 0.5 to 600, got 'nan'"),
     (('--realtime-duration-s', '0.1'), "must be a number of seconds from 0.5 to 600, got '0.1'"),
     (('--solver', 'qpoases'), "argument --solver: invalid choice: 'qpoases'"),
-    (('--horizon', '0'), "argument --horizon: must be an integer >= 1, got '0'"),
+    (('--horizon', '0'), r"argument --horizon: must be an integer in \[1, 50\], got '0'"),
 ])
 def test_bad_options_are_refused_with_a_reason(args, match):
     done = run_bench(*args)

@@ -269,7 +269,7 @@ REFUSED = [
     ('nmpc_solver', 'qpoases', ['nmpc_solver', "'qpoases'", 'sqp', 'rti', 'rti_c', 'ipopt']),
     ('lmpc_solver', 'qpoases', ['lmpc_solver', "'qpoases'", 'osqp', 'daqp']),
     ('sensing', 'imu', ['sensing', 'read-only']),
-    ('rate_hz', 50.0, ['rate_hz', 'read-only']),
+    ('control_period_s', 0.02, ['control_period_s', 'read-only']),
     ('stale_timeout_s', 0.5, ['stale_timeout_s', 'read-only']),
     ('fall_tilt_limit_deg', 60.0, ['fall_tilt_limit_deg', 'read-only']),
     ('fault_injection', 'explode', ['fault_injection', "'explode'", 'fail', 'slow']),
@@ -306,7 +306,7 @@ def test_invalid_parameter_is_refused_with_a_reason(running_controller, name, va
     probe = running_controller
     node = f'{REFUSAL_NS}/{contract.CONTROLLER_NODE}'
     names = ['strategy', 'horizon', 'voltage_limit_v', 'r', 'q_diag', 'preset', 'nmpc_solver',
-             'lmpc_solver', 'sensing', 'rate_hz']
+             'lmpc_solver', 'sensing', 'control_period_s']
     before = get_params(probe, names, node)
     result, = set_params(probe, {name: value}, node)
     assert not result.successful
@@ -318,7 +318,7 @@ def test_invalid_parameter_is_refused_with_a_reason(running_controller, name, va
 @pytest.mark.parametrize('params,words', [
     ({'strategy': 'foo'}, ['strategy', 'foo', 'lqr']),
     ({'horizon': 99}, ['horizon', '99']),
-    ({'rate_hz': 100}, ['rate_hz', '100', 'DOUBLE']),
+    ({'control_period_s': 2}, ['control_period_s', '2', 'DOUBLE']),
     ({'q_diag': [1.0, 2.0]}, ['q_diag', '4 entries']),
     ({'voltage_limit_v': -1.0}, ['voltage_limit_v', '-1']),
     ({'sensing': 'lidar'}, ['sensing', 'lidar', 'imu', 'ideal']),

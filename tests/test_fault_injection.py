@@ -22,16 +22,13 @@ from rwbike_control.fault_injection import (
     FaultInjectingStrategy,
     check_mode,
 )
+from rwbike_control.samples import state_problem
+from rwbike_control.sensing import TRUE_STATE as SOURCE_TRUE_STATE
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
 from rwbike_control.strategies.lqr import LqrStrategy
-from rwbike_control.supervisor import (
-    FAULT_FALLBACK_LATCHED,
-    SOURCE_TRUE_STATE,
-    Supervisor,
-    SupervisorConfig,
-    SupervisorState,
-    state_problem,
-)
+from rwbike_control.supervisor import Supervisor
+from rwbike_control.supervisor_config import SupervisorConfig
+from rwbike_control.supervisor_output import FAULT_FALLBACK_LATCHED, SupervisorState
 from rwbike_plant.model import integrate, preset
 
 DT = 0.01
@@ -135,8 +132,8 @@ def test_supervised_loop_falls_back_latches_and_resumes(name, mode):
     # CPU time, as the node in lockstep: the host's load cannot make a solve overrun.
     wrapped = FaultInjectingStrategy(make_strategy(name, config), slow_s=0.008,
                                      solve_clock='cpu')
-    sup = Supervisor(SupervisorConfig(required_sources=(SOURCE_TRUE_STATE,)), wrapped)
     lqr = LqrStrategy(config)
+    sup = Supervisor(SupervisorConfig(required_sources=(SOURCE_TRUE_STATE,)), wrapped, lqr)
     params = preset('paper')
     x = np.array([math.radians(2.0), 0.0, 0.0, 0.0])
     fault_from, fault_until = 100, 110           # ticks with the fault injected
@@ -194,7 +191,8 @@ def test_supervised_real_strategy_output_is_finite_and_within_the_limit(name, st
         make_strategy(name, StrategyConfig(voltage_limit_v=min(limit, 12.0))), slow_s=1e-4,
         solve_clock='cpu')
     sup = Supervisor(SupervisorConfig(required_sources=(SOURCE_TRUE_STATE,),
-                                      voltage_limit_v=limit, solve_budget_s=5e-5), wrapped)
+                                      voltage_limit_v=limit, solve_budget_s=5e-5), wrapped,
+                     LqrStrategy(wrapped.config))
     now = 1.0
     for states, stamp, mode, dt in steps:
         now = max(0.0, now + dt)

@@ -114,7 +114,8 @@ def test_non_finite_state_is_refused(state, match):
     ({'q_diag': (1.0, 0, 0)}, 'q_diag must be 4 finite numbers'),
     ({'dt_s': 0.0}, 'dt_s must be a finite number > 0'),
     ({'voltage_limit_v': -12.0}, 'voltage_limit_v must be a finite number > 0'),
-    ({'horizon': 0}, 'horizon must be an integer >= 1'),
+    ({'horizon': 0}, r'horizon must be an integer in \[1, 50\], got 0'),
+    ({'horizon': 51}, r'horizon must be an integer in \[1, 50\], got 51'),
 ])
 def test_bad_config_is_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -347,7 +347,8 @@ def test_non_finite_states_are_refused(name, state, match):
 @pytest.mark.parametrize('name', STRATEGIES)
 @pytest.mark.parametrize('kwargs, match', [
     ({'preset': 'mars'}, "unknown preset 'mars'"),
-    ({'horizon': 0}, 'horizon must be an integer >= 1'),
+    ({'horizon': 0}, r'horizon must be an integer in \[1, 50\], got 0'),
+    ({'horizon': 51}, r'horizon must be an integer in \[1, 50\], got 51'),
     ({'r': math.nan}, 'r must be a finite number > 0'),
     ({'q_diag': (1.0, math.nan, 0.0, 0.0)}, 'q_diag must be 4 finite numbers'),
 ])

@@ -453,3 +453,22 @@ def test_bad_start_up_parameters_end_with_a_clear_message(processes, params, mes
     assert proc.wait(timeout=20) == 2
     log = processes.log_of(proc)
     assert message in log and 'Traceback' not in log, log
+
+
+def test_lockstep_plant_does_not_start_with_a_controller_on_another_period(processes,
+                                                                            ros_node):
+    # One parameter, control_period_s, on both nodes: a lockstep plant asks the controller
+    # for its value before the first period and does not start on another one.
+    diag = latest_diagnostics(ros_node)
+    clocks = ros_node.collect(Clock, contract.CLOCK_TOPIC, 100)
+    processes.start('rwbike_control', 'controller',
+                    params={'sensing': 'ideal', 'use_sim_time': True, 'control_period_s': 0.02})
+    proc = processes.start('rwbike_plant', 'sim', params=lockstep_params(wait_for='ideal'))
+    ros_node.spin_until(lambda: 'not starting the run' in diag.get('message', ''), timeout=60,
+                        what='the plant refusing the controller')
+    assert diag['level'] == 2 and diag['phase'] == 'waiting for controller', diag
+    for words in ('/controller runs on control_period_s = 0.02 s', 'this plant on 0.01 s'):
+        assert words in diag['message'], diag['message']
+    ros_node.spin_for(0.5)
+    assert clocks == [] and proc.poll() is None       # not a single period run
+    assert 'not starting the run: /controller runs on' in processes.log_of(proc)

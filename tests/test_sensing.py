@@ -1,4 +1,8 @@
-"""The controller's sensing core: sample checks, the state, the lockstep tick rule."""
+"""The controller's sensing core: sources, the state, the lockstep tick rule.
+
+The checks of the samples (what is refused, and why) are tested through the loop that
+makes them, in ``test_control_loop.py``.
+"""
 
 from __future__ import annotations
 
@@ -10,87 +14,46 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rwbike_control.sensing import (
-    FRAME,
     IMU,
-    INVALID,
-    OLD_STAMP,
     TRUE_STATE,
     WHEEL,
     StateAssembler,
     TickScheduler,
     check_sensing,
+    sources_for_sensing,
 )
 
-FRAME_ID = 'imu_link'
 MS = 1_000_000
 
 
 def assembler(sensing='ideal'):
-    return StateAssembler(sensing, imu_frame=FRAME_ID)
+    return StateAssembler(sensing)
 
 
 def test_imu_sensing_assembles_the_state_from_imu_and_encoder():
     a = assembler('imu')
     assert a.state() is None
-    assert a.offer(IMU, 10, lambda: (0.1, 0.2), FRAME_ID) is None
+    a.store(IMU, 10, (0.1, 0.2))
     assert a.state() is None  # the wheel is still missing
-    assert a.offer(WHEEL, 12, lambda: (3.0, 4.0)) is None
+    a.store(WHEEL, 12, (3.0, 4.0))
     np.testing.assert_array_equal(a.state(), [0.1, 0.2, 3.0, 4.0])
     assert a.oldest_stamp_ns() == 10
 
 
-@pytest.mark.parametrize('source,values,frame,reason', [
-    (IMU, (math.nan, 0.0), FRAME_ID, INVALID),
-    (IMU, (0.0, math.inf), FRAME_ID, INVALID),
-    (IMU, (0.0, 0.0), 'camera_link', FRAME),
-    (IMU, (0.0,), FRAME_ID, INVALID),
-    (WHEEL, (0.0, -math.inf), None, INVALID),
-    (TRUE_STATE, (0.0, 0.0, math.nan, 0.0), None, INVALID),
-])
-def test_bad_samples_are_refused_and_counted(source, values, frame, reason):
-    a = assembler('imu' if source != TRUE_STATE else 'ideal')
-    rejection = a.offer(source, 5, lambda: values, frame)
-    assert rejection is not None and rejection.reason == reason
-    assert a.rejected[reason] == 1 and sum(a.rejected.values()) == 1
-    assert a.latest == {} and a.last_rejection is rejection
-
-
-def test_unreadable_message_is_refused_with_its_reason():
-    def read():
-        raise ValueError("joint state must name ['tilt_joint', 'reaction_wheel_joint']")
-    rejection = assembler().offer(TRUE_STATE, 5, read)
-    assert rejection.reason == INVALID and 'tilt_joint' in rejection.message
-
-
-def test_a_stamp_older_than_the_last_accepted_one_is_refused():
-    a = assembler()
-    x = (0.01, 0.0, 0.0, 0.0)
-    assert a.offer(TRUE_STATE, 100, lambda: x) is None
-    assert a.offer(TRUE_STATE, 100, lambda: x) is None  # the same stamp again is allowed
-    rejection = a.offer(TRUE_STATE, 99, lambda: (9.0, 9.0, 9.0, 9.0))
-    assert rejection.reason == OLD_STAMP and '99' in rejection.message
-    np.testing.assert_array_equal(a.state(), x)
-
-
-def test_unknown_sensing_and_source_are_refused():
+def test_unknown_sensing_is_refused():
     with pytest.raises(ValueError, match="unknown sensing 'lidar'.*imu.*ideal"):
         check_sensing('lidar')
-    with pytest.raises(ValueError, match="unknown source 'gps'"):
-        assembler().offer('gps', 0, lambda: (0.0,))
+    with pytest.raises(ValueError, match="unknown sensing 'lidar'"):
+        sources_for_sensing('lidar')
+    with pytest.raises(ValueError, match="unknown sensing 'lidar'"):
+        StateAssembler('lidar')
 
 
-@given(st.lists(st.tuples(st.integers(0, 1000), st.floats(allow_nan=True,
-                                                          allow_infinity=True)), max_size=40))
-def test_property_the_state_is_always_finite_and_stamps_never_go_back(samples):
+def test_forgetting_the_samples_leaves_no_state():
     a = assembler()
-    accepted_stamps = []
-    for stamp, value in samples:
-        if a.offer(TRUE_STATE, stamp, lambda v=value: (v, 0.0, 0.0, 0.0)) is None:
-            accepted_stamps.append(stamp)
-        state = a.state()
-        assert state is None or np.all(np.isfinite(state))
-    assert accepted_stamps == sorted(accepted_stamps)
-    assert len(accepted_stamps) + sum(a.rejected.values()) == len(samples)
+    a.store(TRUE_STATE, 5, (0.1, 0.0, 0.0, 0.0))
+    a.forget_samples()
+    assert a.state() is None and a.latest == {}
 
 
 # --- the tick rule ----------------------------------------------------------------------------
@@ -98,12 +61,12 @@ def test_property_the_state_is_always_finite_and_stamps_never_go_back(samples):
 def test_lockstep_tick_is_pending_until_its_samples_arrive():
     a = assembler('imu')
     s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
-    a.offer(IMU, 0, lambda: (0.1, 0.0), FRAME_ID)
-    a.offer(WHEEL, 0, lambda: (0.0, 0.0))
+    a.store(IMU, 0, (0.1, 0.0))
+    a.store(WHEEL, 0, (0.0, 0.0))
     assert s.on_tick(10 * MS, wall_s=0.0) == [] and s.pending
-    a.offer(IMU, 10 * MS, lambda: (0.2, 0.0), FRAME_ID)
+    a.store(IMU, 10 * MS, (0.2, 0.0))
     assert s.on_sample() == []  # the wheel sample stamped t_k is still missing
-    a.offer(WHEEL, 10 * MS, lambda: (1.0, 2.0))
+    a.store(WHEEL, 10 * MS, (1.0, 2.0))
     tick, = s.on_sample()
     assert tick.t_ns == 10 * MS and not tick.stale and tick.input_age_s == 0.0
     np.testing.assert_array_equal(tick.state, [0.2, 0.0, 1.0, 2.0])
@@ -113,7 +76,7 @@ def test_lockstep_tick_is_pending_until_its_samples_arrive():
 def test_lockstep_tick_with_its_samples_already_there_runs_at_once():
     a = assembler()
     s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
-    a.offer(TRUE_STATE, 10 * MS, lambda: (0.1, 0.0, 0.0, 0.0))
+    a.store(TRUE_STATE, 10 * MS, (0.1, 0.0, 0.0, 0.0))
     tick, = s.on_tick(10 * MS, wall_s=0.0)
     assert not tick.stale
 
@@ -123,14 +86,14 @@ def test_a_sample_not_yet_valid_completes_the_tick_and_marks_it_not_ready():
     # loop goes on), but the tick says the imu is not ready, until a valid sample comes.
     a = assembler('imu')
     s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
-    a.offer(WHEEL, 10 * MS, lambda: (0.0, 0.0))
+    a.store(WHEEL, 10 * MS, (0.0, 0.0))
     assert s.on_tick(10 * MS, wall_s=0.0) == []
-    assert a.offer(IMU, 10 * MS, lambda: (0.03, 0.0), FRAME_ID, valid=False) is None
+    a.store(IMU, 10 * MS, (0.03, 0.0), valid=False)
     tick, = s.on_sample()
     assert tick.t_ns == 10 * MS and not tick.stale and tick.not_ready == (IMU,)
     np.testing.assert_array_equal(tick.state, [0.03, 0.0, 0.0, 0.0])
-    a.offer(IMU, 20 * MS, lambda: (0.03, 0.0), FRAME_ID)
-    a.offer(WHEEL, 20 * MS, lambda: (0.0, 0.0))
+    a.store(IMU, 20 * MS, (0.03, 0.0))
+    a.store(WHEEL, 20 * MS, (0.0, 0.0))
     tick, = s.on_tick(20 * MS, wall_s=0.0)
     assert tick.not_ready == ()
 
@@ -138,7 +101,7 @@ def test_a_sample_not_yet_valid_completes_the_tick_and_marks_it_not_ready():
 def test_pending_tick_times_out_on_the_wall_clock_and_is_stale():
     a = assembler()
     s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5)
-    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    a.store(TRUE_STATE, 0, (0.1, 0.0, 0.0, 0.0))
     assert s.on_tick(10 * MS, wall_s=100.0) == []
     assert s.on_wall_time(100.4) == []
     tick, = s.on_wall_time(100.6)
@@ -157,7 +120,7 @@ def test_without_any_sample_the_timed_out_tick_has_no_state():
 def test_a_new_tick_first_completes_the_pending_one():
     a = assembler()
     s = TickScheduler(a, lockstep=True, stale_timeout_s=10.0)
-    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    a.store(TRUE_STATE, 0, (0.1, 0.0, 0.0, 0.0))
     assert s.on_tick(10 * MS, 0.0) == []
     ticks = s.on_tick(20 * MS, 0.01)
     assert [t.t_ns for t in ticks] == [10 * MS] and ticks[0].stale and s.pending
@@ -166,11 +129,11 @@ def test_a_new_tick_first_completes_the_pending_one():
 def test_time_going_back_forgets_the_old_run():
     a = assembler()
     s = TickScheduler(a, lockstep=True, stale_timeout_s=10.0)
-    a.offer(TRUE_STATE, 3000 * MS, lambda: (0.3, 0.0, 0.0, 0.0))
+    a.store(TRUE_STATE, 3000 * MS, (0.3, 0.0, 0.0, 0.0))
     assert len(s.on_tick(3000 * MS, 0.0)) == 1
     assert s.on_tick(1000 * MS, 1.0) == []  # a new run from t = 1 s: wait for its samples
     assert s.time_jumps_back == 1 and a.state() is None
-    assert a.offer(TRUE_STATE, 1000 * MS, lambda: (0.1, 0.0, 0.0, 0.0)) is None
+    a.store(TRUE_STATE, 1000 * MS, (0.1, 0.0, 0.0, 0.0))
     tick, = s.on_sample()
     assert tick.state[0] == 0.1
 
@@ -179,7 +142,7 @@ def test_time_going_back_forgets_the_old_run():
 def test_realtime_tick_runs_at_once_and_is_stale_when_samples_are_old(age_s, stale):
     a = assembler()
     s = TickScheduler(a, lockstep=False, stale_timeout_s=0.2)
-    a.offer(TRUE_STATE, 0, lambda: (0.1, 0.0, 0.0, 0.0))
+    a.store(TRUE_STATE, 0, (0.1, 0.0, 0.0, 0.0))
     tick, = s.on_tick(int(age_s * 1e9), wall_s=0.0)
     assert tick.stale is stale and not s.pending
 
@@ -202,7 +165,7 @@ def test_property_every_tick_is_computed_exactly_once_and_in_order(events):
             computed += s.on_tick(t_ns, wall)
         elif event == 'sample':
             stamp = t_ns
-            a.offer(TRUE_STATE, stamp, lambda: (0.01, 0.0, 0.0, 0.0))
+            a.store(TRUE_STATE, stamp, (0.01, 0.0, 0.0, 0.0))
             computed += s.on_sample()
         else:
             wall += 0.3

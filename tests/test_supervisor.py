@@ -13,15 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rwbike_control.strategies import ControlResult, Strategy, StrategyConfig, make_strategy
-from rwbike_control.strategies.lqr import LqrStrategy
-from rwbike_control.supervisor import (
-    FAULT_FALLBACK_FAILED,
-    FAULT_FALLBACK_LATCHED,
-    FAULT_FALLEN,
-    FAULT_INVALID_STATE,
-    FAULT_NOT_READY,
-    FAULT_TILT_UNRECOVERABLE,
+from rwbike_control.burst_log import BurstLog
+from rwbike_control.samples import (
     REASON_DECODE,
     REASON_NON_FINITE,
     REASON_OUT_OF_RANGE,
@@ -29,17 +22,26 @@ from rwbike_control.supervisor import (
     REASON_STAMP_NOT_FINITE,
     REASON_STAMP_OUT_OF_RANGE,
     REASON_STAMP_REPEATED,
-    SOURCE_IMU,
-    SOURCE_TRUE_STATE,
-    SOURCE_WHEEL,
-    BurstLog,
-    Supervisor,
-    SupervisorConfig,
-    SupervisorState,
     imu_raw_problem,
     sample_problem,
-    sources_for_sensing,
     state_problem,
+)
+from rwbike_control.sensing import IMU as SOURCE_IMU
+from rwbike_control.sensing import TRUE_STATE as SOURCE_TRUE_STATE
+from rwbike_control.sensing import WHEEL as SOURCE_WHEEL
+from rwbike_control.sensing import sources_for_sensing
+from rwbike_control.strategies import ControlResult, Strategy, StrategyConfig, make_strategy
+from rwbike_control.strategies.lqr import LqrStrategy
+from rwbike_control.supervisor import Supervisor
+from rwbike_control.supervisor_config import SupervisorConfig
+from rwbike_control.supervisor_output import (
+    FAULT_FALLBACK_FAILED,
+    FAULT_FALLBACK_LATCHED,
+    FAULT_FALLEN,
+    FAULT_INVALID_STATE,
+    FAULT_NOT_READY,
+    FAULT_TILT_UNRECOVERABLE,
+    SupervisorState,
 )
 from rwbike_plant.model import integrate, preset
 
@@ -87,8 +89,12 @@ class ScriptedStrategy(Strategy):
         self.resets.append((None if state is None else np.array(state), last_voltage))
 
 
+#: The fallback of the default configuration (the controller gives the switcher's LQR).
+LQR = LqrStrategy(StrategyConfig())
+
+
 def make(strategy=None, **config) -> Supervisor:
-    return Supervisor(SupervisorConfig(**config), strategy or ScriptedStrategy())
+    return Supervisor(SupervisorConfig(**config), strategy or ScriptedStrategy(), LQR)
 
 
 def upright(tilt_deg=1.0):
@@ -156,9 +162,11 @@ def test_sources_for_unknown_sensing():
 
 def test_constructor_rejects_non_strategies():
     with pytest.raises(ValueError, match='strategy must be a Strategy'):
-        Supervisor(SupervisorConfig(), 'lqr')
+        Supervisor(SupervisorConfig(), 'lqr', LQR)
+    with pytest.raises(ValueError, match='fallback must be a Strategy'):
+        Supervisor(SupervisorConfig(), ScriptedStrategy(), None)
     with pytest.raises(ValueError, match='config must be a SupervisorConfig'):
-        Supervisor({}, ScriptedStrategy())
+        Supervisor({}, ScriptedStrategy(), LQR)
 
 
 def test_unknown_source_and_bad_clock_are_programming_errors():
@@ -207,8 +215,9 @@ def test_state_problem(state, reason):
     assert state_problem(state)[0] == reason
 
 
-def test_core_does_not_import_rclpy():
-    code = ('import sys, rwbike_control.supervisor; '
+@pytest.mark.parametrize('module', ['supervisor', 'control_loop'])
+def test_core_does_not_import_rclpy(module):
+    code = (f'import sys, rwbike_control.{module}; '
             'sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0
 
@@ -518,7 +527,7 @@ def test_lqr_as_selected_strategy_runs_without_fallback():
 
 def test_failing_fallback_gives_zero_volts():
     sup = Supervisor(SupervisorConfig(), ScriptedStrategy(default='raise'),
-                     fallback=ScriptedStrategy(default='raise', name='lqr'))
+                     ScriptedStrategy(default='raise', name='lqr'))
     out = step(sup, T0, upright())
     assert out.voltage == 0.0 and out.active == 'none' and out.fallback
     assert FAULT_FALLBACK_FAILED in out.faults
@@ -545,7 +554,7 @@ def test_set_strategy_is_bumpless_and_clears_the_latch():
         out = step(sup, t, upright(1.0))
     assert FAULT_FALLBACK_LATCHED in out.faults
     second = ScriptedStrategy(name='nmpc')
-    sup.set_strategy(second)
+    sup.set_strategy(second, LQR)
     x = upright(1.5)
     out = step(sup, t + DT, x)
     assert out.active == 'nmpc' and not out.fallback and out.voltage == SCRIPTED_VOLTAGE
@@ -554,16 +563,23 @@ def test_set_strategy_is_bumpless_and_clears_the_latch():
     assert reset_voltage == pytest.approx(lqr_voltage(upright(1.0)))   # the last command
 
 
-def test_set_strategy_rebuilds_the_fallback_for_a_new_config():
+def test_the_fallback_is_the_one_given_and_of_the_strategy_configuration():
+    # The supervisor designs no LQR of its own: it applies the one it is given (the
+    # switcher's), which must be of the selected strategy's configuration.
     sup = make(make_strategy('lqr'))
-    old = sup.fallback
-    sup.set_strategy(make_strategy('lqr'))
-    assert sup.fallback is old                       # same configuration: kept
+    assert sup.fallback is LQR
     config = StrategyConfig(q_diag=(100.0, 0.0, 0.001, 0.0))
-    sup.set_strategy(ScriptedStrategy(config=config))
-    assert sup.fallback is not old and sup.fallback.config == config
+    other = LqrStrategy(config)
+    sup.set_strategy(ScriptedStrategy(config=config, plan={0: 'fail'}), other)
+    assert sup.fallback is other
+    out = step(sup, T0, upright(1.0))
+    assert out.fallback and out.voltage == other.compute(upright(1.0)).voltage
+    with pytest.raises(ValueError, match='must be designed with the configuration'):
+        sup.set_strategy(ScriptedStrategy(), other)
+    with pytest.raises(ValueError, match='must be designed with the configuration'):
+        Supervisor(SupervisorConfig(), ScriptedStrategy(config=config), LQR)
     with pytest.raises(ValueError, match='strategy must be a Strategy'):
-        sup.set_strategy(None)
+        sup.set_strategy(None, LQR)
 
 
 # --- falls ----------------------------------------------------------------------------------
@@ -661,7 +677,7 @@ clock_steps = st.one_of(st.just(DT), st.just(0.0), st.floats(-5.0, 5.0))
 def test_output_is_always_finite_and_within_the_limit(ops, plan, limit, sensing):
     strategy = ScriptedStrategy(plan=plan)
     sup = Supervisor(SupervisorConfig(required_sources=sources_for_sensing(sensing),
-                                      voltage_limit_v=limit), strategy)
+                                      voltage_limit_v=limit), strategy, LQR)
     now = T0
     for op, dt in ops:
         now = max(0.0, now + dt)
@@ -746,7 +762,7 @@ def test_burst_log_rejects_bad_quiet_time():
 @pytest.mark.parametrize('name', ['lqr', 'lmpc', 'nmpc'])
 def test_real_strategies_balance_from_three_degrees(name):
     params = preset('paper')
-    sup = Supervisor(SupervisorConfig(), make_strategy(name, StrategyConfig()))
+    sup = Supervisor(SupervisorConfig(), make_strategy(name, StrategyConfig()), LQR)
     x = upright(3.0)
     t = T0
     for _ in range(300):

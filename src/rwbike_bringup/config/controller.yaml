@@ -2,14 +2,14 @@
 # loop: every value here is the node's own default, restated; tune here. Load with
 # `--ros-args --params-file <this file>`; docs/nodes.md describes every parameter.
 # `/**` matches the node whatever its name or namespace. Doubles must be written as doubles
-# (`100.0`, not `100`): a parameter's type is fixed by its default.
+# (`12.0`, not `12`): a parameter's type is fixed by its default.
 # use_sim_time is not set here: it follows the plant's mode (true for lockstep), which the
 # launch file and rwbike_bringup.loop pass on the command line.
 /**:
   ros__parameters:
     strategy: lqr            # lqr | lmpc | nmpc; switchable at run time (bumpless)
     sensing: imu             # imu (imu/data + wheel/joint_states) | ideal (state/true); read-only
-    rate_hz: 100.0           # control rate (Hz); must match the plant's control_period_s; read-only
+    control_period_s: 0.01   # δ (s): contract CONTROL_PERIOD_S, the same parameter as the plant's; read-only
     preset: paper            # design model: paper | table1
     q_diag: [1000.0, 0.0, 0.001, 0.0]  # Q = diag(q_diag) for [tilt, tilt_rate, wheel_angle, wheel_speed]
     r: 10.0                  # R (> 0)

@@ -33,6 +33,7 @@ import numpy as np
 
 from rwbike_bringup import bench_core
 from rwbike_bringup.bench_ros import BenchError
+from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_table, print_json
 from rwbike_control.strategies import NMPC_SOLVERS, SOLVERS, STRATEGIES
 
@@ -210,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='only this MPC solver in the core section (repeatable; '
                              f'NMPC: {", ".join(NMPC_SOLVERS)}; LMPC: '
                              f'{", ".join(SOLVERS["lmpc"])})')
-    parser.add_argument('--horizon', action='append', type=_positive_int, default=None,
+    parser.add_argument('--horizon', action='append', type=_args.horizon, default=None,
                         help='only this MPC horizon N in the core section (repeatable; '
                              f'default: {", ".join(map(str, bench_core.HORIZONS))})')
     parser.add_argument('--json', action='store_true', help='print strict JSON')

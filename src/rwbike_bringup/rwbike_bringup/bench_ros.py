@@ -59,8 +59,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
+
 #: The control period of the loop (plant.yaml, controller.yaml), s.
-PERIOD_S = 0.01
+PERIOD_S = CONTROL_PERIOD_S
 #: ROS domain of the bench's processes when ``ROS_DOMAIN_ID`` is not set.
 DEFAULT_DOMAIN_ID = 91
 #: (strategy, sensing) of the lockstep runs.

@@ -33,13 +33,14 @@ import numpy as np
 from rwbike_control import criteria
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
 from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import model, protocol, sensors
 from rwbike_plant.driver_core import DriverConfig, DriverCore, ImuReading
 from rwbike_plant.fake_mcu_core import FakeMcu
 
 #: The ROS time of the MCU's start (ns): an epoch time, as on the robot.
 EPOCH_NS = 1_797_000_000_000_000_000
-CONTROL_PERIOD_NS = 10_000_000
+CONTROL_PERIOD_NS = round(CONTROL_PERIOD_S * 1e9)
 #: The ticks fall this long after the sample instants (the controller's timer is not
 #: synchronised with the MCU's sampling).
 TICK_PHASE_NS = 2_500_000

@@ -31,6 +31,7 @@ from rwbike_bringup.loop import prepare_loop
 from rwbike_control.recovery.bisection import Bracket, bisect
 from rwbike_control.recovery.closed import RecoveryCriterion
 from rwbike_msgs_py import contract, convert
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 #: The plant's /diagnostics period in these runs (wall s; the node's smallest).
 PLANT_DIAG_PERIOD_S = 0.05
@@ -126,7 +127,7 @@ def lockstep_run(probe: Probe, strategy: str, sensing: str, tilt_deg: float,
                         plant_params={'diagnostics_period_s': PLANT_DIAG_PERIOD_S},
                         controller_params=CONTROLLER_PARAMS)
     start = time.monotonic()
-    periods = int(round(duration_s / 0.01))
+    periods = int(round(duration_s / CONTROL_PERIOD_S))
     fall_rad = math.radians(criterion.fall_tilt_deg)
 
     def fallen() -> bool:

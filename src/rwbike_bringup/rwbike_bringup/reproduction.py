@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 
 from rwbike_control import closed_loop
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.model import preset as model_preset
 
 # ---------------------------------------------------------------------------------------
@@ -69,9 +70,9 @@ REQUIRED: dict[float, tuple[str, ...]] = {
 TOLERANCE_PCT = 10.0
 
 #: The paper's simulation as this project runs it (Section 4): duration of the figures (s),
-#: control period δ (s), RK4 step of the nonlinear plant (s), voltage limit (V).
+#: RK4 step of the nonlinear plant (s), voltage limit (V); the control period δ is the
+#: loop's, :data:`rwbike_msgs_py.timing.CONTROL_PERIOD_S`.
 DURATION_S = 3.0
-CONTROL_PERIOD_S = 0.01
 PHYSICS_STEP_S = 0.001
 VOLTAGE_LIMIT_V = 12.0
 #: Window of the MAE (s): the paper gives none; its figures span 3 s.

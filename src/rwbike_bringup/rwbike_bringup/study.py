@@ -65,6 +65,7 @@ from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import STRATEGIES
 from rwbike_control.supervisor import FAULT_FALLEN, SupervisorConfig
 from rwbike_msgs_py import contract
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S
 from rwbike_plant.sensors import DEFAULT_GYRO_BIAS_RAD_S
 
@@ -77,12 +78,12 @@ SENSINGS = ('ideal', 'imu')
 DEFAULT_DURATION_S = reproduction.DURATION_S
 #: Lockstep timing of the plant (the defaults of config/plant.yaml, passed explicitly so the
 #: bag checks below know them): start time, minimum hold (the bike is let go, t_0, at
-#: START_TIME_S + MIN_HOLD_S), control period, truth rate.
+#: START_TIME_S + MIN_HOLD_S), truth rate; the control period is the loop's
+#: (``rwbike_msgs_py.timing``), passed to plant and controller alike.
 START_TIME_S = 1.0
 MIN_HOLD_S = DEFAULT_MIN_HOLD_S
 #: The simulated IMU's gyro bias (the plant's default), for the report.
 PLANT_GYRO_BIAS_RAD_S = DEFAULT_GYRO_BIAS_RAD_S
-CONTROL_PERIOD_S = reproduction.CONTROL_PERIOD_S
 TRUTH_RATE_HZ = 100.0
 VOLTAGE_LIMIT_V = reproduction.VOLTAGE_LIMIT_V
 #: ROS domain ids Fast DDS can use (its port formula allows 0..232).
@@ -429,7 +430,7 @@ def node_commands(spec: RunSpec) -> dict[str, list[str]]:
         plant_params={'start_time_s': START_TIME_S, 'min_hold_s': MIN_HOLD_S,
                       'control_period_s': CONTROL_PERIOD_S,
                       'truth_rate_hz': TRUTH_RATE_HZ, 'supply_voltage_v': VOLTAGE_LIMIT_V},
-        controller_params={'rate_hz': 1.0 / CONTROL_PERIOD_S,
+        controller_params={'control_period_s': CONTROL_PERIOD_S,
                            'voltage_limit_v': VOLTAGE_LIMIT_V, **STUDY_CONTROLLER_PARAMS})
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.model import (
     N_STATES,
     BikeParameters,
@@ -213,7 +214,7 @@ def prepare_run(strategy: Strategy | str, x0, duration_s: float,
 
 
 def simulate(strategy: Strategy | str, x0, duration_s: float = 3.0,
-             params: BikeParameters | None = None, control_period_s: float = 0.01,
+             params: BikeParameters | None = None, control_period_s: float = CONTROL_PERIOD_S,
              physics_step_s: float = 0.001, voltage_limit_v: float = 12.0,
              disturbance=None) -> Trajectory:
     """Run the closed loop of a strategy on the nonlinear plant.

@@ -1,25 +1,29 @@
 """The controller node's parameters: names, defaults, descriptors (``docs/nodes.md``).
 
 Declared through :mod:`rwbike_msgs_py.params` (descriptor, range, read-only flag); the
-node adds the checks across parameters (a strategy that can be designed, supervisor limits
-that fit together) and applies the changes.
+checks across parameters (a strategy that can be designed, supervisor limits that fit
+together) are :func:`rwbike_control.control_loop.check_parameters`, and the loop applies the
+changes (:meth:`rwbike_control.control_loop.ControlLoop.apply`).
 """
 
 from __future__ import annotations
 
+from rwbike_msgs_py import contract
 from rwbike_msgs_py.params import ParameterRules
 from rwbike_plant.model import PRESETS
 
-from . import supervisor as sup
 from .fault_injection import FAULT_INJECTION_MODES
 from .sensing import SENSING_MODES
 from .strategies import SOLVERS, STRATEGIES, solvers
-from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
-from .switching import HORIZON_RANGE, MAX_VOLTAGE_LIMIT_V
-
-#: Supervisor settings that are node parameters (name = SupervisorConfig field).
-SUPERVISOR_PARAMS = ('auto_arm', 'arm_tilt_limit_deg', 'recoverable_tilt_deg',
-                     'stale_timeout_s', 'fall_tilt_limit_deg', 'fall_time_s')
+from .strategies.base import (
+    HORIZON_RULE,
+    PAPER_HORIZON,
+    PAPER_Q_DIAG,
+    PAPER_R,
+    PAPER_VOLTAGE_LIMIT_V,
+)
+from .supervisor_config import SupervisorConfig
+from .switching import MAX_VOLTAGE_LIMIT_V
 
 
 def _check_q_diag(value) -> str | None:
@@ -33,9 +37,11 @@ def declare(p: ParameterRules) -> None:
     p.declare('sensing', 'imu', 'State source: imu = imu/data (tilt, tilt rate) + '
               'wheel/joint_states (wheel angle, speed); ideal = state/true.',
               choices=SENSING_MODES, read_only=True)
-    p.declare('rate_hz', 100.0, 'Control rate (Hz) on the node clock; the strategies are '
-              'designed for δ = 1/rate_hz, which must equal the plant\'s control period.',
-              range=(0.0, 1000.0), min_exclusive=True, read_only=True)
+    p.declare(contract.CONTROL_PERIOD_PARAM, contract.CONTROL_PERIOD_S, 'Control period δ '
+              '(s) on the node clock: one tick, one command; the strategies are designed for '
+              'it. The same parameter as the plant\'s (a lockstep plant refuses to start on '
+              'another value).', range=contract.CONTROL_PERIOD_RANGE_S, min_exclusive=True,
+              read_only=True)
     p.declare('preset', 'paper', 'Model preset the strategies are designed with.',
               choices=tuple(PRESETS))
     p.declare('q_diag', [float(v) for v in PAPER_Q_DIAG],
@@ -43,8 +49,8 @@ def declare(p: ParameterRules) -> None:
               'wheel_speed] (each >= 0).', range=(0.0, None), check=_check_q_diag)
     p.declare('r', PAPER_R, 'Input weight R (> 0, per V²).', range=(0.0, None),
               min_exclusive=True)
-    p.declare('horizon', PAPER_HORIZON, 'MPC prediction horizon N (steps of δ).',
-              range=HORIZON_RANGE)
+    p.declare('horizon', PAPER_HORIZON, f'MPC prediction horizon N (steps of δ): '
+              f'{HORIZON_RULE}.')
     p.declare('voltage_limit_v', PAPER_VOLTAGE_LIMIT_V,
               'Motor voltage bound |V| <= voltage_limit_v (V).',
               range=(0.0, MAX_VOLTAGE_LIMIT_V), min_exclusive=True)
@@ -56,7 +62,7 @@ def declare(p: ParameterRules) -> None:
               'of a tick for its samples; then it is computed with what is there (counted '
               'in stale_ticks; the supervisor judges how old that is, on sim time).',
               range=(0.0, 60.0), min_exclusive=True)
-    defaults = sup.SupervisorConfig()
+    defaults = SupervisorConfig()
     # The fall limit first: the arm and recoverable limits must be below it.
     p.declare('fall_tilt_limit_deg', defaults.fall_tilt_limit_deg, '|tilt| beyond this '
               '(deg) for longer than fall_time_s is a fall: FALLEN, 0 V until re-armed.',

@@ -1,14 +1,15 @@
-"""What the controller measures: sample checks, the state, and the lockstep tick rule (no ROS).
+"""What the controller measures: its input sources, the state, and the lockstep tick rule.
 
-The controller node hands every incoming sample to :class:`StateAssembler`, which keeps the
-newest accepted sample of each source and refuses (and counts) the ones it must not use: a
-value that is not finite or not readable, an IMU message in the wrong frame, a stamp older
-than the last accepted one. :class:`TickScheduler` implements the controller's half of the
-lockstep protocol of ``docs/architecture.md``: a tick at ``t_k`` is *pending* until every
-source the sensing needs holds a sample stamped ``≥ t_k``; the arrival of the missing sample
-completes it, and a tick pending for longer than the stale timeout (wall clock) is computed
-with what is there and marked stale. Without lockstep (realtime), a tick runs at once on the
-newest samples and is stale when they are older than the timeout.
+A pure core (no ROS). The sources and which of them each ``sensing`` mode needs are defined
+here for the whole controller (the sample checks of :mod:`rwbike_control.samples`, the
+supervisor's freshness rules). :class:`StateAssembler` keeps the newest *accepted* sample of
+each source (:class:`rwbike_control.control_loop.ControlLoop` judges every sample first).
+:class:`TickScheduler` implements the controller's half of the lockstep protocol of
+``docs/architecture.md``: a tick at ``t_k`` is *pending* until every source the sensing needs
+holds a sample stamped ``≥ t_k``; the arrival of the missing sample completes it, and a tick
+pending for longer than the stale timeout (wall clock) is computed with what is there and
+marked stale. Without lockstep (realtime), a tick runs at once on the newest samples and is
+stale when they are older than the timeout.
 
 Times: sample stamps and ticks are integer nanoseconds (compared exactly); wall-clock
 arguments are float seconds from a monotonic clock.
@@ -17,7 +18,6 @@ arguments are float seconds from a monotonic clock.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,16 +30,11 @@ IMU = 'imu'                # filtered tilt and tilt rate (imu/data)
 WHEEL = 'wheel'            # wheel angle and wheel speed (wheel/joint_states)
 TRUE_STATE = 'true_state'  # the full state from the simulated plant (state/true)
 SOURCES = (IMU, WHEEL, TRUE_STATE)
-_WIDTH = {IMU: 2, WHEEL: 2, TRUE_STATE: 4}
+#: How many numbers a sample of each source carries.
+WIDTH = {IMU: 2, WHEEL: 2, TRUE_STATE: 4}
 
 #: The sources each sensing mode needs.
 REQUIRED_SOURCES = {'imu': (IMU, WHEEL), 'ideal': (TRUE_STATE,)}
-
-#: Why a sample is refused (the keys of :attr:`StateAssembler.rejected`).
-INVALID = 'invalid'      # not finite, or not readable (missing joint, no orientation, ...)
-FRAME = 'frame'          # header.frame_id is not the expected frame
-OLD_STAMP = 'old_stamp'  # stamped before the last accepted sample of the same source
-REJECTION_REASONS = (INVALID, FRAME, OLD_STAMP)
 
 
 def check_sensing(sensing: str) -> str:
@@ -47,6 +42,17 @@ def check_sensing(sensing: str) -> str:
     if sensing not in SENSING_MODES:
         raise ValueError(f'unknown sensing {sensing!r}; allowed: {list(SENSING_MODES)}')
     return sensing
+
+
+def sources_for_sensing(sensing: str) -> tuple[str, ...]:
+    """The required input sources of a sensing mode (:data:`REQUIRED_SOURCES`).
+
+    Raises
+    ------
+    ValueError
+        If ``sensing`` is not a known mode.
+    """
+    return REQUIRED_SOURCES[check_sensing(sensing)]
 
 
 @dataclass(frozen=True)
@@ -60,95 +66,36 @@ class Sample:
     valid: bool = True
 
 
-@dataclass(frozen=True)
-class Rejection:
-    """A refused sample: which source, why (one of :data:`REJECTION_REASONS`), and detail."""
-
-    source: str
-    reason: str
-    message: str
-
-
 class StateAssembler:
-    """The newest accepted sample of each source, and the counts of refused ones.
+    """The newest accepted sample of each source.
 
     Parameters
     ----------
     sensing : {'imu', 'ideal'}
         Which sources make up the state: the filtered IMU (tilt, tilt rate) with the wheel
         encoder (wheel angle, wheel speed), or the plant's true state.
-    imu_frame : str or None
-        The ``frame_id`` IMU samples must carry; ``None`` accepts any.
     """
 
-    def __init__(self, sensing: str = 'imu', imu_frame: str | None = None):
+    def __init__(self, sensing: str = 'imu'):
         self.sensing = check_sensing(sensing)
-        self.imu_frame = imu_frame
+        self.required: tuple[str, ...] = REQUIRED_SOURCES[self.sensing]
         self.latest: dict[str, Sample] = {}
-        #: Refused samples per reason, since start.
-        self.rejected: dict[str, int] = dict.fromkeys(REJECTION_REASONS, 0)
-        #: The most recent refusal, for diagnostics.
-        self.last_rejection: Rejection | None = None
 
-    @property
-    def required(self) -> tuple[str, ...]:
-        """The sources the current sensing mode needs."""
-        return REQUIRED_SOURCES[self.sensing]
-
-    def offer(self, source: str, stamp_ns: int, read: Callable[[], Iterable[float]],
-              frame_id: str | None = None, valid: bool = True) -> Rejection | None:
-        """Check a sample and keep it if it may be used.
+    def store(self, source: str, stamp_ns: int, values: tuple, valid: bool = True) -> None:
+        """Keep an accepted sample as the newest of ``source``.
 
         Parameters
         ----------
         source : {'imu', 'wheel', 'true_state'}
-            Where the sample comes from.
         stamp_ns : int
             Its header stamp (ns).
-        read : callable
-            Returns the sample's numbers (tilt, tilt rate for 'imu'; wheel angle, speed for
-            'wheel'; the four states for 'true_state'); may raise ``ValueError`` when the
-            message cannot be read. Called only after the frame check.
-        frame_id : str, optional
-            Its header frame (checked for 'imu' only).
+        values : tuple of float
+            :data:`WIDTH` finite numbers (checked by the caller).
         valid : bool
             False for a sample that is usable but not to be acted on yet (see
             :meth:`not_ready`).
-
-        Returns
-        -------
-        Rejection or None
-            ``None`` when the sample was accepted; otherwise why it was refused (it is then
-            counted in :attr:`rejected` and nothing else changes).
         """
-        if source not in _WIDTH:
-            raise ValueError(f'unknown source {source!r}; allowed: {list(SOURCES)}')
-        if source == IMU and self.imu_frame is not None and frame_id != self.imu_frame:
-            return self._refuse(source, FRAME, f'{source} sample in frame {frame_id!r}, '
-                                               f'expected {self.imu_frame!r}')
-        try:
-            values = tuple(float(v) for v in read())
-        except (ValueError, TypeError) as exc:
-            return self._refuse(source, INVALID, f'{source} sample not usable: {exc}')
-        if len(values) != _WIDTH[source]:
-            return self._refuse(source, INVALID, f'{source} sample has {len(values)} values, '
-                                                 f'expected {_WIDTH[source]}')
-        if not all(math.isfinite(v) for v in values):
-            return self._refuse(source, INVALID, f'{source} sample is not finite: '
-                                                 f'{list(values)}')
-        previous = self.latest.get(source)
-        if previous is not None and stamp_ns < previous.stamp_ns:
-            return self._refuse(source, OLD_STAMP,
-                                f'{source} sample stamped {stamp_ns} ns, older than the last '
-                                f'accepted one ({previous.stamp_ns} ns)')
-        self.latest[source] = Sample(values, int(stamp_ns), bool(valid))
-        return None
-
-    def _refuse(self, source: str, reason: str, message: str) -> Rejection:
-        rejection = Rejection(source, reason, message)
-        self.rejected[reason] += 1
-        self.last_rejection = rejection
-        return rejection
+        self.latest[source] = Sample(values, stamp_ns, valid)
 
     def has_all(self, since_ns: int | None = None) -> bool:
         """Whether every required source has a sample (stamped ``≥ since_ns`` if given)."""
@@ -183,7 +130,7 @@ class StateAssembler:
         return np.array([tilt, tilt_rate, wheel_angle, wheel_speed], dtype=float)
 
     def forget_samples(self) -> None:
-        """Drop the held samples (time went backwards: a new run); counts are kept."""
+        """Drop the held samples (time went backwards: a new run)."""
         self.latest.clear()
 
 

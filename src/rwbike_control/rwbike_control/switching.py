@@ -19,6 +19,9 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
+from rwbike_plant.model import linear_model
+
 from .strategies import (
     DEFAULT_LMPC_SOLVER,
     DEFAULT_NMPC_SOLVER,
@@ -29,11 +32,9 @@ from .strategies import (
     make_strategy,
     solver_problem,
 )
-from .strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
-from .strategies.lqr import LqrStrategy
+from .strategies.base import PAPER_HORIZON, PAPER_Q_DIAG, PAPER_R, PAPER_VOLTAGE_LIMIT_V
+from .strategies.lqr import design_lqr
 
-#: Allowed prediction horizons (inclusive).
-HORIZON_RANGE = (1, 50)
 #: Largest allowed voltage limit (V): twice the paper's 12 V motor supply.
 MAX_VOLTAGE_LIMIT_V = 24.0
 
@@ -58,9 +59,9 @@ class StrategySettings:
     r : float
         R (> 0).
     horizon : int
-        MPC prediction horizon N, in :data:`HORIZON_RANGE`.
-    dt_s : float
-        Control period δ (s), > 0.
+        MPC prediction horizon N (:func:`~rwbike_control.strategies.base.check_horizon`).
+    control_period_s : float
+        Control period δ (s), > 0 (the strategies' ``dt_s``).
     voltage_limit_v : float
         Input bound (V), in (0, :data:`MAX_VOLTAGE_LIMIT_V`].
     lmpc_solver : str
@@ -73,7 +74,7 @@ class StrategySettings:
     q_diag: tuple = PAPER_Q_DIAG
     r: float = PAPER_R
     horizon: int = PAPER_HORIZON
-    dt_s: float = PAPER_DT_S
+    control_period_s: float = CONTROL_PERIOD_S
     voltage_limit_v: float = PAPER_VOLTAGE_LIMIT_V
     lmpc_solver: str = DEFAULT_LMPC_SOLVER
     nmpc_solver: str = DEFAULT_NMPC_SOLVER
@@ -90,17 +91,14 @@ class StrategySettings:
             solver = getattr(self, f'{strategy}_solver')
             if solver not in names:
                 raise ValueError(f'unknown {strategy}_solver {solver!r}; allowed: {list(names)}')
-        lo, hi = HORIZON_RANGE
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
-                or not lo <= self.horizon <= hi:
-            raise ValueError(f'horizon must be an integer in [{lo}, {hi}], got {self.horizon!r}')
         limit = self.voltage_limit_v
         if not (isinstance(limit, (int, float)) and math.isfinite(limit)
                 and 0 < limit <= MAX_VOLTAGE_LIMIT_V):
             raise ValueError(f'voltage_limit_v must be in (0, {MAX_VOLTAGE_LIMIT_V:g}] V, '
                              f'got {limit!r}')
         return StrategyConfig(preset=self.preset, q_diag=tuple(self.q_diag), r=self.r,
-                              horizon=self.horizon, dt_s=self.dt_s, voltage_limit_v=limit)
+                              horizon=self.horizon, dt_s=self.control_period_s,
+                              voltage_limit_v=limit)
 
     def options(self, name: str) -> dict:
         """Strategy-specific options of :func:`make_strategy` for strategy ``name``."""
@@ -110,7 +108,7 @@ class StrategySettings:
         """Check that a strategy can be designed with these settings; return them.
 
         Cheap and free of side effects (an on-set parameter callback may call it): builds
-        the config and the LQR design, whose Riccati equation every strategy solves, and
+        the config and the LQR gain, whose Riccati equation every strategy solves, and
         asks whether the chosen solvers can be set up here as far as that is cheaply known
         (a compiled solver needs a C compiler; whether its build succeeds shows only when
         it is built, :attr:`StrategySwitcher.build_error`).
@@ -128,7 +126,8 @@ class StrategySettings:
             problem = solver_problem(solver)
             if problem:
                 raise ValueError(f'{strategy}_solver {solver!r} is not available: {problem}')
-        LqrStrategy(config)
+        A, B = linear_model(config.params)
+        design_lqr(A, B, config.Q, config.R, config.dt_s)   # a check: no strategy is kept
         return self
 
     def with_changes(self, changes: Mapping[str, object]) -> StrategySettings:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from rwbike_control.strategies.base import HORIZON_RULE, check_horizon
 from rwbike_plant.model import PRESETS
 
 
@@ -65,14 +66,11 @@ def tilt_deg(text: str) -> float:
 
 
 def horizon(text: str) -> int:
-    """A prediction horizon N, an integer >= 1."""
+    """A prediction horizon N, as :func:`~rwbike_control.strategies.base.check_horizon` allows."""
     try:
-        value = int(text)
+        return check_horizon(int(text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be an integer >= 1, got {text!r}')
-    return value
+        raise argparse.ArgumentTypeError(f'must be {HORIZON_RULE}, got {text!r}') from None
 
 
 def q_diag(text: str) -> tuple[float, float, float, float]:

@@ -13,13 +13,14 @@ import numpy as np
 from rwbike_bringup import reproduction
 from rwbike_bringup.commands import _args
 from rwbike_bringup.output import format_matrix, format_table, print_json
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_Q_DIAG, PAPER_R
+from rwbike_control.strategies.base import PAPER_Q_DIAG, PAPER_R
 from rwbike_control.strategies.lqr import design_lqr
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import model
 
 
 def lqr_design(preset_name: str = 'paper', q_diag=PAPER_Q_DIAG, r: float = PAPER_R,
-               continuous: bool = False, dt_s: float = PAPER_DT_S,
+               continuous: bool = False, dt_s: float = CONTROL_PERIOD_S,
                discretisation: str = 'euler') -> dict:
     """Design the LQR and describe it as plain numbers.
 
@@ -127,7 +128,7 @@ def register(subparsers) -> None:
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument('--continuous', action='store_true',
                         help='continuous-time design (CARE) instead of the discrete one')
-    timing.add_argument('--dt', type=_args.positive_float, default=PAPER_DT_S,
+    timing.add_argument('--dt', type=_args.positive_float, default=CONTROL_PERIOD_S,
                         help='sampling time of the discrete design, s (default: %(default)s)')
     parser.add_argument('--discretisation', choices=model.DISCRETISATIONS, default='euler',
                         help='discretisation of the discrete design: "euler" is eq. (18), '

@@ -31,8 +31,9 @@ from rwbike_control.strategies import (
     check_solver,
     make_strategy,
 )
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_control.strategies.base import PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
 from rwbike_imu.estimators import ESTIMATORS
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 #: Longest run the command accepts (s): a guard against typing 3000 for 3.
 MAX_DURATION_S = 600.0
@@ -83,12 +84,12 @@ def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: st
         The trajectory (ideal sensing) or the sensed run, whose ``trajectory`` is the true
         one (imu sensing).
     """
-    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=PAPER_DT_S,
+    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=CONTROL_PERIOD_S,
                             voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
     options = {} if solver is None else {'solver': solver}
     controller = make_strategy(strategy, config, **options)
     x0 = closed_loop.initial_state(tilt_deg)
-    timing = dict(duration_s=duration_s, params=config.params, control_period_s=PAPER_DT_S,
+    timing = dict(duration_s=duration_s, params=config.params, control_period_s=CONTROL_PERIOD_S,
                   physics_step_s=PHYSICS_STEP_S, voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
     if sensing == 'ideal':
         return closed_loop.simulate(controller, x0, **timing)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.model import N_STATES, BikeParameters, check_positive, check_state
 
 from ..strategies.nmpc import rk4_map
@@ -35,9 +36,8 @@ from .bisection import DEFAULT_RESOLUTION_DEG, Bracket, bisect
 #: Default horizon of the rest problem (s): long enough that a longer one moves the limit
 #: of the ``paper`` preset by less than 1e-4° (4 s: 3.09940°, 6 s: 3.09942°).
 DEFAULT_HORIZON_S = 6.0
-#: Control period (s) and RK4 steps per period of the problem: the loop's 10 ms hold and
-#: the plant's 1 ms physics step.
-DEFAULT_CONTROL_PERIOD_S = 0.01
+#: RK4 steps per control period of the problem (the loop's period, CONTROL_PERIOD_S): the
+#: plant's 1 ms physics step.
 DEFAULT_SUBSTEPS = 10
 #: The terminal residual below which the bike is at rest (dimensionless, see the cost).
 REST_RESIDUAL = 1e-12
@@ -109,7 +109,7 @@ class RestOcp:
 
     def __init__(self, params: BikeParameters, voltage_limit_v: float = 12.0,
                  horizon_s: float = DEFAULT_HORIZON_S,
-                 control_period_s: float = DEFAULT_CONTROL_PERIOD_S,
+                 control_period_s: float = CONTROL_PERIOD_S,
                  substeps: int = DEFAULT_SUBSTEPS, max_iter: int = MAX_ITER):
         if not isinstance(params, BikeParameters):
             raise ValueError(f'params must be BikeParameters, got {type(params).__name__}')

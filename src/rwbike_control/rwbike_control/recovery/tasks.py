@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.model import BikeParameters, preset
 
 from ..strategies import STRATEGIES, Strategy, StrategyConfig, make_strategy
@@ -34,8 +35,6 @@ from .physical import (
 
 #: Kinds of :class:`LimitTask`.
 KINDS = ('physical', 'strategy')
-#: The loop's control period (s).
-CONTROL_PERIOD_S = 0.01
 
 
 @dataclass(frozen=True)

@@ -2,16 +2,17 @@
 
 ``make_strategy('lqr' | 'lmpc' | 'nmpc', config, **options)`` builds one; the MPCs take a
 ``solver`` option whose choices are :data:`LMPC_SOLVERS` and :data:`NMPC_SOLVERS`
-(:mod:`.solvers`, the one place they are defined). The MPC modules are imported only when
-asked for (CasADi takes a while to import).
+(:mod:`.solvers`, the one place they are defined).
 """
 
 from __future__ import annotations
 
-import importlib
 import inspect
 
 from .base import ControlResult, Strategy, StrategyConfig
+from .lmpc import LmpcStrategy
+from .lqr import LqrStrategy
+from .nmpc import NmpcStrategy
 from .solvers import (
     COMPILED_SOLVERS,
     DEFAULT_LMPC_SOLVER,
@@ -26,12 +27,8 @@ from .solvers import (
 #: Names accepted by the ``strategy`` parameter, the CLI and :func:`make_strategy`.
 STRATEGIES = ('lqr', 'lmpc', 'nmpc')
 
-# name -> (module, class)
-_CLASSES = {
-    'lqr': ('.lqr', 'LqrStrategy'),
-    'lmpc': ('.lmpc', 'LmpcStrategy'),
-    'nmpc': ('.nmpc', 'NmpcStrategy'),
-}
+_CLASSES: dict[str, type[Strategy]] = {
+    'lqr': LqrStrategy, 'lmpc': LmpcStrategy, 'nmpc': NmpcStrategy}
 
 
 def strategy_class(name: str) -> type[Strategy]:
@@ -44,8 +41,7 @@ def strategy_class(name: str) -> type[Strategy]:
     """
     if name not in _CLASSES:
         raise ValueError(f'unknown strategy {name!r}; allowed: {list(STRATEGIES)}')
-    module, cls = _CLASSES[name]
-    return getattr(importlib.import_module(module, __name__), cls)
+    return _CLASSES[name]
 
 
 def strategy_options(name: str) -> tuple[str, ...]:

@@ -12,14 +12,35 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant.model import BikeParameters, check_positive, check_state, preset
 
-#: The paper's weights and sampling time (Section 4.1/4.2).
+#: The paper's weights, horizon and voltage limit (Section 4.1/4.2); its sampling time δ is
+#: the loop's control period, :data:`rwbike_msgs_py.timing.CONTROL_PERIOD_S`.
 PAPER_Q_DIAG = (1000.0, 0.0, 0.001, 0.0)
 PAPER_R = 10.0
 PAPER_HORIZON = 5
-PAPER_DT_S = 0.01
 PAPER_VOLTAGE_LIMIT_V = 12.0
+#: Allowed prediction horizons N (inclusive): every layer (node parameter, CLI, settings)
+#: leaves the check to :func:`check_horizon`.
+HORIZON_RANGE = (1, 50)
+#: The rule of :func:`check_horizon` in words (for messages that name the text given).
+HORIZON_RULE = f'an integer in [{HORIZON_RANGE[0]}, {HORIZON_RANGE[1]}]'
+
+
+def check_horizon(value) -> int:
+    """Return ``value`` as an int if it is a prediction horizon in :data:`HORIZON_RANGE`.
+
+    Raises
+    ------
+    ValueError
+        If it is not an integer (a bool is not one) or is out of the range.
+    """
+    lo, hi = HORIZON_RANGE
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not lo <= value <= hi:
+        raise ValueError(f'horizon must be {HORIZON_RULE}, got {value!r}')
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -35,7 +56,7 @@ class StrategyConfig:
     r : float
         Input weight R (> 0).
     horizon : int
-        Prediction horizon N (MPC only), ≥ 1.
+        Prediction horizon N (MPC only), in :data:`HORIZON_RANGE`.
     dt_s : float
         Sampling time δ (s), > 0.
     voltage_limit_v : float
@@ -48,7 +69,7 @@ class StrategyConfig:
     q_diag: tuple = PAPER_Q_DIAG
     r: float = PAPER_R
     horizon: int = PAPER_HORIZON
-    dt_s: float = PAPER_DT_S
+    dt_s: float = CONTROL_PERIOD_S
     voltage_limit_v: float = PAPER_VOLTAGE_LIMIT_V
     params: BikeParameters | None = field(default=None, compare=False)
 
@@ -60,10 +81,7 @@ class StrategyConfig:
             raise ValueError(f'q_diag must be 4 finite numbers >= 0, got {self.q_diag!r}')
         object.__setattr__(self, 'q_diag', q)
         object.__setattr__(self, 'r', check_positive(self.r, 'r'))
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) \
-                or self.horizon < 1:
-            raise ValueError(f'horizon must be an integer >= 1, got {self.horizon!r}')
-        object.__setattr__(self, 'horizon', int(self.horizon))
+        object.__setattr__(self, 'horizon', check_horizon(self.horizon))
         object.__setattr__(self, 'dt_s', check_positive(self.dt_s, 'dt_s'))
         object.__setattr__(self, 'voltage_limit_v',
                            check_positive(self.voltage_limit_v, 'voltage_limit_v'))
