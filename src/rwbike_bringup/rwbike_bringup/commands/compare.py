@@ -2,6 +2,8 @@
 
 Each bag is analysed as ``rwbike analyze`` does; the result is one row per run, and with
 ``--plot DIR`` one figure with every run overlaid (Figs. 10 and 11 of the paper).
+
+The analysis is :func:`rwbike_bringup.analysis.analyze_bag`; docs/reproduction.md.
 """
 
 from __future__ import annotations
@@ -9,7 +11,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from rwbike_bringup.commands.analyze import add_analysis_options, analyze_bag
+from rwbike_bringup import plots
+from rwbike_bringup.analysis import analyze_bag
+from rwbike_bringup.commands.analyze import add_analysis_options
 from rwbike_bringup.output import format_table, print_json
 
 #: File name of the overlay figure inside ``--plot DIR``.
@@ -73,7 +77,6 @@ def run(args) -> int:
         series.append((label, s))
     result = {'runs': runs}
     if args.plot:
-        from rwbike_bringup import plots  # matplotlib only when asked for
         path = plots.plot_runs(series, Path(args.plot) / FIGURE_NAME, args.voltage_limit,
                                title=' vs '.join(labels))
         result['plots'] = [str(path)]

@@ -1,144 +1,41 @@
 """``rwbike simulate``: one offline closed-loop run, with the paper's criteria.
 
-The run is :func:`rwbike_control.closed_loop.simulate`: nonlinear plant (RK4, 1 ms), the
-strategy at 100 Hz with its command held (zero-order hold) and saturated to ±12 V, from
-``[tilt, 0, 0, 0]``. With ``--sensing imu`` it is
-:func:`rwbike_control.sensed_loop.simulate_sensed` instead: the strategy sees a tilt
-estimator's output (``--estimator``) fed by the simulated IMU (the plant node's noise, bias
-and mount height; ``--seed``) and the encoder, after the bike was held still for ``--hold``
-seconds; the criteria are those of the true tilt, and the estimator's error is reported.
+The run and its summary are :mod:`rwbike_bringup.simulation` (what is simulated is said
+there); this module parses the arguments, writes ``--csv`` and prints.
+
+docs/reproduction.md (one run), docs/estimation.md (imu sensing).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 
-import numpy as np
-
-from rwbike_bringup.commands import _args
+from rwbike_bringup import arguments, simulation
 from rwbike_bringup.errors import CommandError
 from rwbike_bringup.output import format_table, print_json
-from rwbike_control import closed_loop, sensed_loop
+from rwbike_control import sensed_loop
 from rwbike_control.sensing import SENSING_MODES
 from rwbike_control.strategies import (
     LMPC_SOLVERS,
     NMPC_SOLVERS,
     SOLVERS,
     STRATEGIES,
-    StrategyConfig,
     check_solver,
-    make_strategy,
 )
-from rwbike_control.strategies.base import PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_control.strategies.base import PAPER_HORIZON
 from rwbike_imu.estimators import ESTIMATORS
-from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 #: Longest run the command accepts (s): a guard against typing 3000 for 3.
 MAX_DURATION_S = 600.0
-#: RK4 step of the plant (s).
-PHYSICS_STEP_S = 0.001
 
 
 def _duration(text: str) -> float:
-    value = _args.positive_float(text)
+    value = arguments.positive_float(text)
     if value > MAX_DURATION_S:
         raise argparse.ArgumentTypeError(
             f'must be at most {MAX_DURATION_S:g} s, got {text!r}')
     return value
-
-
-def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: str = 'paper',
-                   horizon: int = PAPER_HORIZON, solver: str | None = None,
-                   sensing: str = 'ideal', estimator: str = 'kalman', seed: int = 0,
-                   hold_s: float = sensed_loop.DEFAULT_HOLD_S):
-    """Build the strategy and run the closed loop.
-
-    Parameters
-    ----------
-    strategy : {'lqr', 'lmpc', 'nmpc'}
-    tilt_deg : float
-        Initial tilt (deg).
-    duration_s : float
-        Length of the run (s).
-    preset : str
-        Model preset, for the design and the plant.
-    horizon : int
-        MPC horizon N (ignored by LQR).
-    solver : str or None
-        The MPC's solver (:data:`rwbike_control.strategies.SOLVERS`); ``None`` is the
-        strategy's default.
-    sensing : {'ideal', 'imu'}
-        The true state, or the estimator's with the simulated sensors.
-    estimator : str
-        Tilt estimator for imu sensing (:data:`rwbike_imu.estimators.ESTIMATORS`).
-    seed : int
-        Seed of the sensor noise (imu sensing).
-    hold_s : float
-        How long the bike is held before release (imu sensing, s).
-
-    Returns
-    -------
-    rwbike_control.closed_loop.Trajectory or rwbike_control.sensed_loop.SensedRun
-        The trajectory (ideal sensing) or the sensed run, whose ``trajectory`` is the true
-        one (imu sensing).
-    """
-    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=CONTROL_PERIOD_S,
-                            voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
-    options = {} if solver is None else {'solver': solver}
-    controller = make_strategy(strategy, config, **options)
-    x0 = closed_loop.initial_state(tilt_deg)
-    timing = dict(duration_s=duration_s, params=config.params, control_period_s=CONTROL_PERIOD_S,
-                  physics_step_s=PHYSICS_STEP_S, voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
-    if sensing == 'ideal':
-        return closed_loop.simulate(controller, x0, **timing)
-    return sensed_loop.simulate_sensed(
-        controller, x0, sensing=sensing, estimator=estimator,
-        sensor_setup=sensed_loop.SensorSetup(noise_seed=seed), hold_s=hold_s, **timing)
-
-
-def estimate_summary(run) -> dict:
-    """The estimator's error over a sensed run (rad), for the report."""
-    error = run.tilt_error_rad[run.t_estimate_s >= 0]
-    end = run.t_estimate_s[-1]
-    return {
-        'estimator': run.estimator,
-        'hold_s': run.hold_s,
-        'mean_error_0_0.5s_rad': run.mean_tilt_error_rad(0.0, min(0.5, end)),
-        'mean_error_1_3s_rad': (run.mean_tilt_error_rad(1.0, 3.0) if end >= 1.0 else None),
-        'mean_abs_error_rad': float(np.mean(np.abs(error))),
-        'max_abs_error_rad': float(np.max(np.abs(error))),
-        'gyro_bias_estimate_at_release_rad_s': float(
-            run.gyro_bias_estimate_rad_s[np.flatnonzero(run.t_estimate_s >= 0)[0]]),
-        'gyro_bias_estimate_at_end_rad_s': float(run.gyro_bias_estimate_rad_s[-1]),
-        'rejected_samples': run.rejected_samples,
-    }
-
-
-def summary(trajectory, args, sensed=None) -> dict:
-    """What ``rwbike simulate`` reports about a run (plain numbers)."""
-    failures = int((~trajectory.success).sum())
-    return {
-        'strategy': args.strategy,
-        'sensing': args.sensing,
-        'estimate': None if sensed is None else estimate_summary(sensed),
-        'preset': args.preset,
-        'tilt_deg': args.tilt_deg,
-        'duration_s': float(trajectory.t[-1]),
-        'horizon': args.horizon if args.strategy != 'lqr' else None,
-        'solver': args.solver,
-        'criteria': trajectory.criteria().as_dict(),
-        'max_abs_voltage_v': trajectory.max_abs_voltage(),
-        'max_abs_tilt_rad': float(np.max(np.abs(trajectory.tilt))),
-        'fell': bool(np.max(np.abs(trajectory.tilt)) >= math.pi / 2),
-        'voltage_limit_v': PAPER_VOLTAGE_LIMIT_V,
-        'control_ticks': int(trajectory.t_control.size),
-        'solver_failures': failures,
-        'median_solve_time_s': trajectory.median_solve_time_s(),
-        'final_state': trajectory.x[-1],
-        'csv': args.csv,
-    }
 
 
 def _check_csv_target(path: str, force: bool) -> None:
@@ -163,10 +60,11 @@ def run(args) -> int:
                          f'{"ies" if len(args.imu_options) == 1 else "y"} to --sensing imu only')
     if args.csv is not None:
         _check_csv_target(args.csv, args.force)
-    result = run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
-                            args.horizon, args.solver, args.sensing, args.estimator or 'kalman',
-                            args.seed or 0, sensed_loop.DEFAULT_HOLD_S if args.hold is None
-                            else args.hold)
+    result = simulation.run_simulation(args.strategy, args.tilt_deg, args.duration, args.preset,
+                                       args.horizon, args.solver, args.sensing,
+                                       args.estimator or 'kalman', args.seed or 0,
+                                       sensed_loop.DEFAULT_HOLD_S if args.hold is None
+                                       else args.hold)
     sensed = None if args.sensing == 'ideal' else result
     trajectory = result if sensed is None else sensed.trajectory
     if args.csv is not None:
@@ -174,7 +72,9 @@ def run(args) -> int:
             trajectory.to_csv(args.csv)
         except OSError as exc:
             raise CommandError(f'cannot write --csv {args.csv!r}: {exc.strerror}') from None
-    info = summary(trajectory, args, sensed)
+    info = simulation.summary(trajectory, args.strategy, args.sensing, args.preset,
+                              args.tilt_deg, args.horizon, args.solver, sensed)
+    info['csv'] = args.csv
     if args.json:
         print_json(info)
         return 0
@@ -229,12 +129,12 @@ def register(subparsers) -> None:
                     'criteria (MAE, maximum overshoot, settling time) and the largest |V|.')
     parser.add_argument('--strategy', choices=STRATEGIES, default='lqr',
                         help='control strategy (default: %(default)s)')
-    parser.add_argument('--tilt-deg', type=_args.tilt_deg, default=1.0,
+    parser.add_argument('--tilt-deg', type=arguments.tilt_deg, default=1.0,
                         help='initial tilt, degrees (default: %(default)s)')
     parser.add_argument('--duration', type=_duration, default=3.0,
                         help='length of the run, s (default: %(default)s)')
-    _args.add_preset(parser)
-    parser.add_argument('--horizon', type=_args.horizon, default=PAPER_HORIZON,
+    arguments.add_preset(parser)
+    parser.add_argument('--horizon', type=arguments.horizon, default=PAPER_HORIZON,
                         help='MPC prediction horizon N (default: %(default)s)')
     parser.add_argument('--solver', choices=sorted(set(LMPC_SOLVERS) | set(NMPC_SOLVERS)),
                         default=None,
@@ -245,10 +145,10 @@ def register(subparsers) -> None:
                              'by the simulated IMU and the encoder (default: %(default)s)')
     parser.add_argument('--estimator', choices=ESTIMATORS, default=None,
                         action=_ImuOption, help='tilt estimator (imu sensing; default: kalman)')
-    parser.add_argument('--seed', type=_args.seed, default=None, action=_ImuOption,
+    parser.add_argument('--seed', type=arguments.seed, default=None, action=_ImuOption,
                         help='seed of the sensor noise (imu sensing; default: 0, the plant '
                              'node\'s)')
-    parser.add_argument('--hold', type=_args.nonnegative_float, default=None,
+    parser.add_argument('--hold', type=arguments.nonnegative_float, default=None,
                         action=_ImuOption, metavar='S',
                         help='seconds the bike is held still before release (imu sensing; '
                              f'default: {sensed_loop.DEFAULT_HOLD_S:g})')
@@ -256,5 +156,5 @@ def register(subparsers) -> None:
                         help='write the trajectory (1 ms samples) to FILE')
     parser.add_argument('--force', action='store_true',
                         help='overwrite the --csv file if it exists')
-    _args.add_json(parser)
+    arguments.add_json(parser)
     parser.set_defaults(func=run, imu_options=set())

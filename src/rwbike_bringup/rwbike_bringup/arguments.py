@@ -1,7 +1,9 @@
-"""Argument types and options shared by the offline subcommands (model, design, simulate).
+"""Argument types and options shared by the ``rwbike`` subcommands and the bench.
 
 The types turn bad numbers into :class:`argparse.ArgumentTypeError`, which argparse reports
 as ``rwbike <cmd>: error: argument --x: <message>`` with exit code 2 (no traceback).
+
+The commands: README.md.
 """
 
 from __future__ import annotations
@@ -63,6 +65,26 @@ def tilt_deg(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f'must be a finite angle in degrees strictly between -90 and 90, got {text!r}')
     return value
+
+
+def _integer_from(text: str, lowest: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = lowest - 1
+    if value < lowest:
+        raise argparse.ArgumentTypeError(f'must be an integer >= {lowest}, got {text!r}')
+    return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (a count, a number of jobs)."""
+    return _integer_from(text, 1)
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 (a number of retries, a domain id)."""
+    return _integer_from(text, 0)
 
 
 def horizon(text: str) -> int:
