@@ -291,6 +291,10 @@ def running_controller(tmp_path_factory):
     probe = Probe('refusal_probe')
     try:
         start_controller(group, remaps={'__ns': REFUSAL_NS})
+        # Up before the first test runs: the leftover check of conftest snapshots the
+        # processes then, and one still in exec (no command line yet) would count as left.
+        client = AsyncParameterClient(probe.node, f'{REFUSAL_NS}/{contract.CONTROLLER_NODE}')
+        assert client.wait_for_services(timeout_sec=WAIT_S)
         yield probe
     finally:
         probe.close()

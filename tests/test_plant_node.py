@@ -471,4 +471,4 @@ def test_lockstep_plant_does_not_start_with_a_controller_on_another_period(proce
         assert words in diag['message'], diag['message']
     ros_node.spin_for(0.5)
     assert clocks == [] and proc.poll() is None       # not a single period run
-    assert 'not starting the run: /controller runs on' in processes.log_of(proc)
+    assert 'not starting the run: /controller runs on' in processes.log_text(proc)
