@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from rwbike_control.strategies.base import HORIZON_RULE, check_horizon
+
 # The types every command line shares are rwbike_msgs_py.argtypes'; re-exported here.
 from rwbike_msgs_py.argtypes import nonnegative_float as nonnegative_float
 from rwbike_msgs_py.argtypes import nonnegative_int as nonnegative_int
@@ -50,8 +52,11 @@ def tilt_deg(text: str) -> float:
 
 
 def horizon(text: str) -> int:
-    """A prediction horizon N, an integer >= 1."""
-    return positive_int(text)
+    """A prediction horizon N, as :func:`~rwbike_control.strategies.base.check_horizon` allows."""
+    try:
+        return check_horizon(int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be {HORIZON_RULE}, got {text!r}') from None
 
 
 def q_diag(text: str) -> tuple[float, float, float, float]:

@@ -12,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from rwbike_bringup import reproduction
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_Q_DIAG, PAPER_R
+from rwbike_control.strategies.base import PAPER_Q_DIAG, PAPER_R
 from rwbike_control.strategies.lqr import design_lqr
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import model
 
 
@@ -53,7 +54,7 @@ def describe_model(preset_name: str) -> dict:
 
 
 def lqr_design(preset_name: str = 'paper', q_diag=PAPER_Q_DIAG, r: float = PAPER_R,
-               continuous: bool = False, dt_s: float = PAPER_DT_S,
+               continuous: bool = False, dt_s: float = CONTROL_PERIOD_S,
                discretisation: str = 'euler') -> dict:
     """Design the LQR and describe it as plain numbers.
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from rwbike_control import closed_loop, sensed_loop
 from rwbike_control.strategies import StrategyConfig, make_strategy
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_control.strategies.base import PAPER_HORIZON, PAPER_VOLTAGE_LIMIT_V
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 #: RK4 step of the plant (s).
 PHYSICS_STEP_S = 0.001
@@ -59,12 +60,12 @@ def run_simulation(strategy: str, tilt_deg: float, duration_s: float, preset: st
         The trajectory (ideal sensing) or the sensed run, whose ``trajectory`` is the true
         one (imu sensing).
     """
-    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=PAPER_DT_S,
+    config = StrategyConfig(preset=preset, horizon=horizon, dt_s=CONTROL_PERIOD_S,
                             voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
     options = {} if solver is None else {'solver': solver}
     controller = make_strategy(strategy, config, **options)
     x0 = closed_loop.initial_state(tilt_deg)
-    timing = dict(duration_s=duration_s, params=config.params, control_period_s=PAPER_DT_S,
+    timing = dict(duration_s=duration_s, params=config.params, control_period_s=CONTROL_PERIOD_S,
                   physics_step_s=PHYSICS_STEP_S, voltage_limit_v=PAPER_VOLTAGE_LIMIT_V)
     if sensing == 'ideal':
         return closed_loop.simulate(controller, x0, **timing)

@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='only this MPC solver in the core section (repeatable; '
                              f'NMPC: {", ".join(NMPC_SOLVERS)}; LMPC: '
                              f'{", ".join(SOLVERS["lmpc"])})')
-    parser.add_argument('--horizon', action='append', type=arguments.positive_int, default=None,
+    parser.add_argument('--horizon', action='append', type=arguments.horizon, default=None,
                         help='only this MPC horizon N in the core section (repeatable; '
                              f'default: {", ".join(map(str, core.HORIZONS))})')
     parser.add_argument('--json', action='store_true', help='print strict JSON')

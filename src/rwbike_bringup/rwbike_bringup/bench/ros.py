@@ -47,9 +47,10 @@ from rwbike_bringup.bench.stats import (
 from rwbike_bringup.loop import prepare_loop
 from rwbike_bringup.probe import Probe, deep
 from rwbike_msgs_py import contract, convert
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 #: The control period of the loop (plant.yaml, controller.yaml), s.
-PERIOD_S = 0.01
+PERIOD_S = CONTROL_PERIOD_S
 #: (strategy, sensing) of the lockstep runs.
 LOCKSTEP_CASES = (('lqr', 'ideal'), ('lmpc', 'ideal'), ('nmpc', 'ideal'), ('lqr', 'imu'))
 #: Strategies of the realtime runs (ideal sensing).

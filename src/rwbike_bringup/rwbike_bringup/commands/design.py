@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from rwbike_bringup import arguments, design
 from rwbike_bringup.output import format_matrix, format_table, print_json
-from rwbike_control.strategies.base import PAPER_DT_S, PAPER_Q_DIAG, PAPER_R
+from rwbike_control.strategies.base import PAPER_Q_DIAG, PAPER_R
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import model
 
 
@@ -60,7 +61,7 @@ def register(subparsers) -> None:
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument('--continuous', action='store_true',
                         help='continuous-time design (CARE) instead of the discrete one')
-    timing.add_argument('--dt', type=arguments.positive_float, default=PAPER_DT_S,
+    timing.add_argument('--dt', type=arguments.positive_float, default=CONTROL_PERIOD_S,
                         help='sampling time of the discrete design, s (default: %(default)s)')
     parser.add_argument('--discretisation', choices=model.DISCRETISATIONS, default='euler',
                         help='discretisation of the discrete design: "euler" is eq. (18), '

@@ -22,7 +22,8 @@ from rwbike_bringup.study.spec import (
     TRUTH_RATE_HZ,
     RunSpec,
 )
-from rwbike_control.supervisor import FAULT_FALLEN, SupervisorConfig
+from rwbike_control.supervisor_config import SupervisorConfig
+from rwbike_control.supervisor_output import FAULT_FALLEN
 
 
 class RunError(Exception):

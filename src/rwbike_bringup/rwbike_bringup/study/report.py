@@ -19,7 +19,6 @@ from rwbike_bringup.recorder import RECORDER, absolute, ready_topic
 from rwbike_bringup.study.checks import FALL_TILT_RAD
 from rwbike_bringup.study.results import RunResult, StudyResult, runs_rows, table_rows
 from rwbike_bringup.study.spec import (
-    CONTROL_PERIOD_S,
     IMU_START_TOPICS,
     MIN_HOLD_S,
     PLANT_GYRO_BIAS_RAD_S,
@@ -35,6 +34,7 @@ from rwbike_bringup.study.spec import (
     recorded_topics,
 )
 from rwbike_control.strategies import STRATEGIES
+from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 
 
 def _run_name(key: str) -> str:
