@@ -8,14 +8,13 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rwbike_imu.complementary import (
-    REJECT_REASONS,
     ComplementaryFilter,
     FilterConfig,
-    RejectedSampleError,
     accel_roll,
     adaptive_weight,
     wrap_angle,
 )
+from rwbike_imu.estimate import REJECT_REASONS, RejectedSampleError
 from rwbike_plant import sensors
 
 G = 9.81

@@ -7,13 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rwbike_imu.complementary import (
-    REJECT_REASONS,
-    ComplementaryFilter,
-    Estimate,
-    FilterConfig,
-    RejectedSampleError,
-)
+from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
+from rwbike_imu.estimate import REJECT_REASONS, Estimate, RejectedSampleError
 from rwbike_imu.estimators import ESTIMATORS, estimator_config, make_estimator
 from rwbike_imu.kalman import KalmanConfig, KalmanEstimate, TiltKalmanFilter, gravity_tilt
 from rwbike_plant import sensors

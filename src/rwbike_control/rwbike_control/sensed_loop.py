@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rwbike_imu.complementary import RejectedSampleError
+from rwbike_imu.estimate import RejectedSampleError
 from rwbike_imu.estimators import make_estimator
 from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import sensors

@@ -63,7 +63,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import NoReturn
 
 import numpy as np
 
@@ -71,14 +70,13 @@ from rwbike_imu.estimate import (
     ADAPTIVE_FULL_TRUST,
     ADAPTIVE_NO_TRUST,
     INIT_ACCEL_TOLERANCE,
-    REJECT_REASONS,
     Estimate,
     Handover,
-    RejectedSampleError,
     adaptive_weight,
     check_adaptive_thresholds,
     wrap_angle,
 )
+from rwbike_imu.samples import SampleGate
 
 #: Smoothing of the gyro for the rest test (s).
 REST_SMOOTHING_S = 0.1
@@ -212,13 +210,26 @@ class ComplementaryFilter:
 
     def __init__(self, config: FilterConfig | None = None):
         self._config = config or FilterConfig()
-        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self._gate = SampleGate()
         self.accepted = 0
         self.reinitialisations = 0
         #: Restarts of time (a stamp more than ``stamp_reset_s`` back), each a :meth:`reset`.
         self.resets = 0
-        self.last_rejection = ''
         self._start()
+
+    @property
+    def rejected(self) -> dict:
+        """Refused samples per reason of :data:`REJECT_REASONS`."""
+        return self._gate.rejected
+
+    @property
+    def last_rejection(self) -> str:
+        """Why the most recent sample was refused ('' before any)."""
+        return self._gate.last_rejection
+
+    @last_rejection.setter
+    def last_rejection(self, message: str) -> None:
+        self._gate.last_rejection = str(message)
 
     def _start(self) -> None:
         """The estimation state of a filter that has seen no sample (counters apart)."""
@@ -337,35 +348,20 @@ class ComplementaryFilter:
             If the sample is refused (the state is untouched and the reason counted).
         """
         cfg = self._config
-        try:
-            a = np.asarray(accel, dtype=float).reshape(3)
-            w = np.asarray(gyro, dtype=float).reshape(3)
-            t = int(stamp_ns)
-        except (TypeError, ValueError, OverflowError):
-            self._reject('non_finite', f'sample is not three accelerometer and three gyro '
-                                       f'numbers and an integer stamp: {accel!r}, {gyro!r}, '
-                                       f'{stamp_ns!r}')
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))):
-            self._reject('non_finite', f'sample is not finite: accel {a.tolist()}, '
-                                       f'gyro {w.tolist()}')
-        if np.max(np.abs(a)) > cfg.max_accel_m_s2 or np.max(np.abs(w)) > cfg.max_gyro_rad_s:
-            self._reject('out_of_range',
-                         f'sample beyond the sensor range (±{cfg.max_accel_m_s2:g} m/s², '
-                         f'±{cfg.max_gyro_rad_s:g} rad/s): accel {a.tolist()}, '
-                         f'gyro {w.tolist()}')
-        # Time restarted (a looped replay): start again from this sample, once it is one the
-        # filter can start from (a refused sample leaves the state untouched).
-        restart = self._t_ns is not None and (self._t_ns - t) * 1e-9 > cfg.stamp_reset_s
-        if not restart and self._t_ns is not None and t <= self._t_ns:
-            self._reject('stamp_not_increasing',
-                         f'stamp {t} ns is not after the previous sample ({self._t_ns} ns)')
+        checked = self._gate.check(stamp_ns, accel, gyro, self._t_ns,
+                                   max_accel_m_s2=cfg.max_accel_m_s2,
+                                   max_gyro_rad_s=cfg.max_gyro_rad_s,
+                                   stamp_reset_s=cfg.stamp_reset_s)
+        # A restart of time (a looped replay) starts again from this sample, once it is one
+        # the filter can start from (a refused sample leaves the state untouched).
+        t, a, w, restart = checked.stamp_ns, checked.accel, checked.gyro, checked.restart
         norm = float(np.linalg.norm(a))
         gap = not restart and self._t_ns is not None and (t - self._t_ns) * 1e-9 > cfg.max_gap_s
         if restart or self._roll is None or gap:
             if abs(norm - cfg.gravity_m_s2) > INIT_ACCEL_TOLERANCE * cfg.gravity_m_s2:
-                self._reject('accel_unusable',
-                             f'cannot initialise the roll from an accelerometer reading of '
-                             f'{norm:.3g} m/s² (needs g ± {INIT_ACCEL_TOLERANCE:.0%})')
+                self._gate.reject('accel_unusable',
+                                  f'cannot initialise the roll from an accelerometer reading '
+                                  f'of {norm:.3g} m/s² (needs g ± {INIT_ACCEL_TOLERANCE:.0%})')
             if restart:
                 self.resets += 1
                 self.reset()
@@ -475,12 +471,6 @@ class ComplementaryFilter:
         if cfg.estimate_bias and self.calibrated and self.at_rest:
             beta = min(1.0, dt / cfg.bias_time_constant_s)
             self._bias += beta * (w - self._bias)
-
-    def _reject(self, reason: str, message: str) -> NoReturn:
-        self.rejected[reason] += 1
-        self.last_rejection = message
-        raise RejectedSampleError(reason, message)
-
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)

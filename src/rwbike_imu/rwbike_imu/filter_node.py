@@ -52,7 +52,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
 from rwbike_imu import filter_params
-from rwbike_imu.complementary import REJECT_REASONS, RejectedSampleError
+from rwbike_imu.estimate import REJECT_REASONS, RejectedSampleError
 from rwbike_imu.estimators import (
     ESTIMATORS,
     estimator_name,

@@ -1,7 +1,7 @@
 """Checks of raw IMU samples before a tilt estimator uses them (pure core, no ROS).
 
 :class:`SampleGate` refuses what no estimator may use and counts it by reason (the reasons
-of :data:`rwbike_imu.complementary.REJECT_REASONS`): values that are not numbers or not
+of :data:`rwbike_imu.estimate.REJECT_REASONS`): values that are not numbers or not
 finite, readings beyond the sensor's range, stamps not after the previous sample. It also
 recognises a restart of time — a stamp more than ``stamp_reset_s`` *before* the previous
 one (a bag replayed with ``--loop``, a simulation started again) — which is not an error:
@@ -15,7 +15,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from rwbike_imu.complementary import REJECT_REASONS, RejectedSampleError
+from rwbike_imu.estimate import REJECT_REASONS, RejectedSampleError
 
 
 @dataclass(frozen=True)
