@@ -144,8 +144,15 @@ def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
     cal = entry['filter_calibration']
     if 'imu' in run:
         assert cal['state'] == 'done' and cal['t_s'] < 0.0
+        # The last report before t_0 comes at a wall-clock moment, any time after the
+        # filter called itself calibrated: the bias it gives must agree with the plant's
+        # within 3 of the standard deviations the filter claims (≤ 0.002 rad/s when 'done';
+        # seen: 0.0153 ± 0.0020 just after 'done', 0.0108 ± 0.0013 0.17 s later).
+        std = cal['gyro_bias_std_rad_s']   # None (JSON) for an estimator with none
+        tolerance = 0.002 if std is None else 3.0 * std
+        assert std is None or std <= 0.002, cal
         assert cal['gyro_bias_x_rad_s'] == pytest.approx(spec.PLANT_GYRO_BIAS_RAD_S,
-                                                        abs=0.002)
+                                                        abs=tolerance), cal
     else:
         assert cal is None
 

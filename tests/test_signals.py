@@ -132,8 +132,12 @@ def _assert_clean_exit(processes, proc) -> None:
         raise AssertionError('still running after the signals:\n'
                              + processes.log_text(proc)) from None
     log = processes.log_text(proc)
+    # Fast DDS's shared-memory transport logs an Error when a port's lock file is left by
+    # a process killed earlier (SIGKILL tests leave them in /dev/shm); it falls back and the
+    # node works: that line is the transport's, not the node's way of ending.
     bad = [line for line in log.splitlines()
-           if 'Traceback' in line or 'error' in line.lower() or '[FATAL]' in line]
+           if ('Traceback' in line or 'error' in line.lower() or '[FATAL]' in line)
+           and 'RTPS_TRANSPORT_SHM' not in line]
     assert rc == 0 and not bad, f'exit status {rc}, {bad}:\n{log}'
 
 

@@ -107,7 +107,7 @@ class Observer:
         self.diagnostics: dict = {}
         self.matched = {}  # topic -> publishers connected to the test's subscription
         deep = copy.copy(contract.STREAM_QOS)
-        deep.depth = 1000  # the test must not lose a sample when it falls behind
+        deep.depth = 20000  # the test must not lose a sample when it falls behind
         # /diagnostics too: all nodes publish on it, and a burst of one node's reports while
         # the test is busy would overwrite another's (e.g. the plant's final one) at depth 10.
         diag_qos = copy.copy(contract.DIAGNOSTICS_QOS)
@@ -240,7 +240,8 @@ def run_lockstep(tmp_path, probe, strategy: str, sensing: str, tilt_deg: float,
         # The plant has ended; the last tick's estimate and command, and the plant's final
         # report, can come a good while later on a loaded machine: wait for them (the
         # assertions below say what is missing if they never come).
-        probe.wait(lambda: obs.estimates and obs.estimates[-1][0] >= end_ns
+        probe.wait(lambda: obs.truth and obs.truth[-1][0] >= end_ns
+                   and obs.estimates and obs.estimates[-1][0] >= end_ns
                    and len(obs.voltages) >= len(obs.estimates)
                    and any('simulated plant' in k and v.get('phase') == 'finished'
                            for k, v in obs.diagnostics.items()), timeout=WAIT_S)

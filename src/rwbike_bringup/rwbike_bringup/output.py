@@ -33,10 +33,12 @@ def to_jsonable(value):
     return value
 
 
-def print_json(data) -> None:
-    """Print ``data`` as indented strict JSON on stdout."""
-    json.dump(to_jsonable(data), sys.stdout, indent=2, allow_nan=False)
-    sys.stdout.write('\n')
+def print_json(data, out=None) -> None:
+    """Print ``data`` as indented strict JSON on ``out`` (stdout by default)."""
+    out = sys.stdout if out is None else out
+    json.dump(to_jsonable(data), out, indent=2, allow_nan=False)
+    out.write('\n')
+    out.flush()
 
 
 def format_matrix(m, fmt: str = '{:10.4f}') -> str:

@@ -85,10 +85,12 @@ STREAM_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-#: Wall-independent slack of a stream writer: the history holds this much simulated time of
-#: samples, whatever the rate (at 1 kHz, depth 100 was 0.1 s: a test observer descheduled
-#: for a moment lost state/true samples of a lockstep run).
-STREAM_SLACK_S = 1.0
+#: Slack of a stream writer in simulated time: the history holds this much of its samples,
+#: whatever the rate. A lockstep run goes at 5-10x real time, so 1 s of samples is only
+#: 0.1-0.2 s of wall time for a Python observer to be descheduled on a loaded machine (at
+#: 1 kHz with 1 s, a test's observer lost hundreds of state/true samples); 5000 small
+#: samples cost well under a megabyte.
+STREAM_SLACK_S = 5.0
 
 
 def stream_qos(rate_hz: float) -> QoSProfile:

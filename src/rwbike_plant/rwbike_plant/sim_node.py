@@ -66,8 +66,10 @@ CLOCK_REPUBLISH_S = 0.05
 #: the other nodes (filter -> controller) may take a few hundred ms more to match under
 #: load (a t_0 sample lost there stalls the controller's first tick).
 SETTLE_S = 1.0
-#: At the end of a run, wait at most this long (wall) for subscribers to acknowledge.
-FINAL_LINGER_S = 0.5
+#: At the end of a run, wait at most this long (wall) for subscribers to acknowledge: an
+#: observer still working through a lockstep run's backlog gets its last samples (it returns
+#: at once when every subscriber has them; only a reader that stopped costs the whole wait).
+FINAL_LINGER_S = 3.0
 #: In realtime, a longer stall of this process is skipped over (the state held, the time
 #: counted in skipped_s) rather than integrated: a simulator that could not run for a while
 #: (a loaded machine) must not move the bike open-loop over a stretch nobody could observe

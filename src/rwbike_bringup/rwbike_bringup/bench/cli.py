@@ -114,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
         options.lockstep_duration_s = 2.0 if options.quick else 10.0
     if options.realtime_duration_s is None:
         options.realtime_duration_s = 3.0 if options.quick else 8.0
+    json_out = sys.stdout
+    if options.json:
+        # Native libraries of the ROS sections (Fast DDS's transport errors) print on file
+        # descriptor 1: send all of that to stderr, and keep the real stdout for the JSON.
+        sys.stdout.flush()
+        json_out = os.fdopen(os.dup(1), 'w')
+        os.dup2(2, 1)
     known = [s.name for s in SECTIONS]
     chosen = [n for group in options.only or [] for n in group] + (options.section or [])
     chosen = chosen or known
@@ -134,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'bench {section.name}: error: {exc}', file=sys.stderr)
             return 2
     if options.json:
-        print_json({
+        print_json(out=json_out, data={
             'machine': {'python': platform.python_version(), 'numpy': np.__version__,
                         'platform': platform.platform(), 'cpu': _cpu_model(),
                         'cpus': os.cpu_count(), 'load_average': list(os.getloadavg())},

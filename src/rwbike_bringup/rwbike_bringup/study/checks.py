@@ -73,15 +73,17 @@ def check_complete(spec: RunSpec, series) -> None:
 def filter_calibration(series) -> dict | None:
     """The IMU filter's last report at or before t_0: its calibration and gyro bias.
 
-    ``{'state', 'gyro_bias_x_rad_s', 't_s'}`` (``t_s`` ≤ 0, from t_0), or None when the bag
-    has no report of the filter before t_0.
+    ``{'state', 'gyro_bias_x_rad_s', 'gyro_bias_std_rad_s', 't_s'}`` (``t_s`` ≤ 0, from
+    t_0; the standard deviation is NaN for an estimator that reports none), or None when the
+    bag has no report of the filter before t_0.
     """
     before = [e for e in series.diagnostics if e.t_s <= 1e-9 and 'calibration' in e.values]
     if not before:
         return None
     last = before[-1]
     return {'state': last.values['calibration'], 't_s': last.t_s,
-            'gyro_bias_x_rad_s': float(last.values.get('gyro_bias_x_rad_s', 'nan'))}
+            'gyro_bias_x_rad_s': float(last.values.get('gyro_bias_x_rad_s', 'nan')),
+            'gyro_bias_std_rad_s': float(last.values.get('gyro_bias_std_rad_s', 'nan'))}
 
 
 def check_calibrated(spec: RunSpec, series) -> dict | None:

@@ -293,8 +293,10 @@ def runs_rows(study: StudyResult) -> tuple[list[str], list[list[str]]]:
         c, v = a['criteria'], a['voltage'] or {}
         faults = sorted({f['fault'] for f in a['faults']})
         cal = r.filter_calibration
+        std = None if cal is None else cal.get('gyro_bias_std_rad_s')   # None in JSON
         filter_text = '-' if cal is None else (
-            f'{cal["state"]}, bias {cal["gyro_bias_x_rad_s"]:.4f} rad/s')
+            f'{cal["state"]}, bias {cal["gyro_bias_x_rad_s"]:.4f}'
+            + (f' ± {std:.4f}' if std is not None and math.isfinite(std) else '') + ' rad/s')
         rows.append([r.spec.name, r.outcome, _num(c['mae_rad'], 'mae_rad'),
                      _num(c['max_overshoot_rad'], 'x'),
                      _num(c['settling_time_s'] if c['settling_time_s'] is not None
