@@ -179,7 +179,8 @@ def test_reduced_study_report_has_the_tables_and_the_figures(reduced_study):
     for word in ('## Environment', 'rclpy', 'casadi', 'osqp', 'rosbags', 'mcap', 'rmw'):
         assert word in report
     assert 'Every IMU run started from a calibrated filter: 1 of 1' in report
-    assert re.search(r'\| lqr-imu-1deg \| [^\n]*\| done, bias 0\.0\d{3} rad/s \|', report)
+    assert re.search(r'\| lqr-imu-1deg \| [^\n]*\| done, bias 0\.0\d{3} ± 0\.00\d\d rad/s \|',
+                     report)
     links = re.findall(r'!\[[^\]]*\]\((figures/[^)]+\.png)\)', report)
     assert len(links) == 4, links  # Fig. 6 and Fig. 10 style, for each sensing
     assert sorted(links) == sorted(f['file'] for f in results['figures'])
