@@ -28,16 +28,13 @@ import dataclasses
 import queue
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64
 
-from rwbike_msgs_py import contract, convert, params, shutdown
+from rwbike_msgs_py import contract, convert, entry, params
 from rwbike_plant import protocol, sensors
 from rwbike_plant.driver_core import DriverConfig, DriverCore, ImuReading, check_axes
 from rwbike_plant.serial_link import LinkEvent, SerialLink
@@ -249,24 +246,9 @@ def _axes_problem(value) -> str | None:
     return None
 
 
-def main(args=None):
-    """Entry point of ``ros2 run rwbike_plant driver``; returns the exit status."""
-    shutdown.init(args)  # rclpy without its signal handlers: see rwbike_msgs_py.shutdown
-    node = None
-    try:
-        try:
-            node = DriverNode()
-        except ValueError as err:  # a refused start-up parameter: say which, no traceback
-            get_logger(contract.DRIVER_NODE).fatal(str(err))
-            return 2
-        rclpy.spin_until_future_complete(node, shutdown.stop_on_signals(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def main(args=None) -> int:
+    """``ros2 run rwbike_plant driver``: :func:`rwbike_msgs_py.entry.run_node`."""
+    return entry.run_node(DriverNode, args)
 
 
 if __name__ == '__main__':
