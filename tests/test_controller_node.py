@@ -384,8 +384,9 @@ def test_bad_samples_are_dropped_counted_and_logged_once_per_burst(processes, ro
 def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
     # The wait timeout is far longer than the test's own steps (the 0.3 s below, and the
     # test's latency on a loaded machine): only tick 2 ever reaches it.
-    start_controller(processes, {'use_sim_time': True, 'lockstep_wait_timeout_s': 5.0,
-                                 'diagnostics_period_s': 0.1})
+    controller = start_controller(processes, {'use_sim_time': True,
+                                              'lockstep_wait_timeout_s': 5.0,
+                                              'diagnostics_period_s': 0.1})
     plant = Plant(ros_node, sim_time=True)
     plant.wait_connected(plant.truth, plant.clock)
     lqr = make_strategy('lqr')
@@ -402,7 +403,8 @@ def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
             plant.probe.spin_for(0.05)
             if until is not None and until():
                 return
-        assert until is None, f'timed out waiting for {what}'
+        assert until is None, (f'timed out waiting for {what}; commands {plant.voltages}; '
+                               f'controller log:\n{processes.log_text(controller)}')
 
     # Tick 0: the clock reaches t_0 before the sample stamped t_0: the tick waits for it.
     hold_clock(t0, seconds=0.3)
