@@ -181,6 +181,15 @@ def test_reduced_study_report_has_the_tables_and_the_figures(reduced_study):
     assert 'Every IMU run started from a calibrated filter: 1 of 1' in report
     assert re.search(r'\| lqr-imu-1deg \| [^\n]*\| done, bias 0\.0\d{3} ± 0\.00\d\d rad/s \|',
                      report)
+    assert '## Tilt estimator error over time (IMU runs)' in report
+    assert re.search(r'\| lqr-imu-1deg \| [+-]\d\.\d\d / \d\.\d\d \|', report)
+    imu = next(e for e in results['runs'] if e['name'] == 'lqr-imu-1deg')
+    windows = imu['estimator_error']
+    assert [(w['from_s'], w['to_s']) for w in windows] == [(0.0, 0.5), (0.5, 1.0), (1.0, 2.0),
+                                                           (2.0, 3.0)]
+    for w in windows:   # the complementary filter without bias tracking: 4-5.5 mrad
+        assert w['samples'] > 0 and abs(w['mean_rad']) < 0.002, w
+    assert all(e['estimator_error'] is None for e in results['runs'] if 'ideal' in e['name'])
     links = re.findall(r'!\[[^\]]*\]\((figures/[^)]+\.png)\)', report)
     assert len(links) == 4, links  # Fig. 6 and Fig. 10 style, for each sensing
     assert sorted(links) == sorted(f['file'] for f in results['figures'])

@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from rwbike_bag.reader import read_messages
 from rwbike_bringup.study.spec import (
     MIN_HOLD_S,
     START_TIME_S,
@@ -24,6 +27,7 @@ from rwbike_bringup.study.spec import (
 )
 from rwbike_control.supervisor_config import SupervisorConfig
 from rwbike_control.supervisor_output import FAULT_FALLEN
+from rwbike_msgs_py import contract
 
 
 class RunError(Exception):
@@ -126,3 +130,41 @@ def check_clean(series) -> None:
         counts = ', '.join(f'{k} {v}' for k, v in worst.items())
         raise RunError(f'not a clean lockstep run: the controller computed ticks without '
                        f'their samples ({counts}; last fault: {last_fault or "-"})')
+
+
+#: Windows of the estimator's tilt error in the report (s from t_0).
+ERROR_WINDOWS_S = ((0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 3.0))
+
+
+def _tilts_by_stamp(messages) -> dict[int, float]:
+    tilts = {}
+    for m in messages:
+        msg = m.message
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        tilts.setdefault(stamp, float(msg.position[list(msg.name).index(contract.TILT_JOINT)]))
+    return tilts
+
+
+def estimator_error(bag_dir, t0_ns: int) -> list[dict]:
+    """The tilt estimator's error over the run: ``state/estimate`` − ``state/true`` at the
+    same stamps, per window of :data:`ERROR_WINDOWS_S` (from t_0, ``t0_ns``).
+
+    Returns
+    -------
+    list of dict
+        ``{'from_s', 'to_s', 'samples', 'mean_rad', 'max_abs_rad'}`` per window (NaN
+        figures for a window without samples).
+    """
+    true_topic, est_topic = (f'/{contract.TRUE_STATE_TOPIC}', f'/{contract.ESTIMATE_TOPIC}')
+    truth = _tilts_by_stamp(read_messages(bag_dir, [true_topic], decode=True))
+    estimate = _tilts_by_stamp(read_messages(bag_dir, [est_topic], decode=True))
+    stamps = sorted(set(truth) & set(estimate))
+    t_s = (np.array(stamps, dtype=np.int64) - t0_ns) * 1e-9
+    error = np.array([estimate[k] - truth[k] for k in stamps])
+    rows = []
+    for lo, hi in ERROR_WINDOWS_S:
+        e = error[(t_s >= lo) & (t_s < hi)] if stamps else np.array([])
+        rows.append({'from_s': lo, 'to_s': hi, 'samples': int(e.size),
+                     'mean_rad': float(e.mean()) if e.size else math.nan,
+                     'max_abs_rad': float(np.abs(e).max()) if e.size else math.nan})
+    return rows

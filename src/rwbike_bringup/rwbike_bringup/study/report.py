@@ -123,6 +123,8 @@ def report_text(study: StudyResult) -> str:
                   + f'{sum((r.filter_calibration or {}).get("state") == "done" for r in imu_runs)}'
                   f' of {len(imu_runs)} had finished the start-up calibration on the held '
                   'bike when it was let go.', '']
+    if any(r.estimator_error for r in imu_runs):
+        lines += _estimator_error_lines(imu_runs)
     if study.figures:
         lines += ['## Figures', '']
         for fig in study.figures:
@@ -171,6 +173,21 @@ def report_text(study: StudyResult) -> str:
     env_rows = [[k, str(v)] for k, v in env.items()]
     lines += ['## Environment', '', _markdown_table(['', 'value'], env_rows), '']
     return '\n'.join(lines)
+
+
+def _estimator_error_lines(imu_runs) -> list[str]:
+    """The table of the tilt estimator's error over time, one row per IMU run."""
+    windows = next(r.estimator_error for r in imu_runs if r.estimator_error)
+    headers = ['run'] + [f'{w["from_s"]:g}-{w["to_s"]:g} s mean / max' for w in windows]
+    rows = []
+    for r in imu_runs:
+        cells = [f'{1e3 * w["mean_rad"]:+.2f} / {1e3 * w["max_abs_rad"]:.2f}'
+                 if w['samples'] else '-' for w in (r.estimator_error or [])]
+        rows.append([r.spec.name] + cells)
+    return ['## Tilt estimator error over time (IMU runs)', '',
+            _markdown_table(headers, rows), '',
+            'state/estimate − state/true at the same stamps, mrad: the mean (signed) and the '
+            'largest |error| in each window from t_0 (docs/estimation.md).', '']
 
 
 def write_report(study: StudyResult) -> Path:

@@ -58,6 +58,9 @@ class RunResult:
     filter_calibration : dict or None
         IMU runs: the filter's calibration when the plant let go
         (:func:`.checks.filter_calibration`).
+    estimator_error : list of dict or None
+        IMU runs: the tilt estimator's error per window from t_0
+        (:func:`.checks.estimator_error`).
     series : object
         The bag's :class:`rwbike_bag.series.RunSeries` (not saved; for the figures).
     """
@@ -73,6 +76,7 @@ class RunResult:
     domain_id: int = -1
     max_abs_tilt_rad: float | None = None
     filter_calibration: dict | None = None
+    estimator_error: list | None = None
     series: object = None
 
     def as_dict(self) -> dict:
@@ -83,6 +87,7 @@ class RunResult:
             'outcome': self.outcome, 'bag': self.spec.name if self.status == 'ok' else None,
             'max_abs_tilt_rad': self.max_abs_tilt_rad, 'analysis': self.analysis,
             'filter_calibration': self.filter_calibration,
+            'estimator_error': self.estimator_error,
             'attempts': self.attempts, 'error': self.error, 'wall_s': self.wall_s,
             'domain_id': self.domain_id, 'pids': self.pids,
         }

@@ -44,6 +44,7 @@ from rwbike_bringup.study.checks import (
     check_calibrated,
     check_clean,
     check_complete,
+    estimator_error,
     outcome,
 )
 from rwbike_bringup.study.report import draw_figures, write_report
@@ -208,6 +209,8 @@ def run_one(spec: RunSpec, settings: StudySettings, domain_id: int,
             result.analysis = analysis
             result.max_abs_tilt_rad = float(abs(series.tilt_rad).max())
             result.filter_calibration = calibration
+            if spec.sensing == 'imu':
+                result.estimator_error = estimator_error(bag_dir, series.t0_ns)
             result.outcome = outcome(analysis, result.max_abs_tilt_rad)
             result.attempts.append('')
             break
