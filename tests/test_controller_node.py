@@ -62,8 +62,9 @@ class Plant:
         self.voltages: list[float] = []
         self.estimates: list = []
         self.diag: dict = {}
-        node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
-                                 lambda m: self.voltages.append(m.data), deep)
+        self.voltage_sub = node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
+                                                    lambda m: self.voltages.append(m.data),
+                                                    deep)
         node.create_subscription(JointState, contract.ESTIMATE_TOPIC, lambda m: self.estimates
                                  .append((convert.stamp_to_ns(m.header.stamp),
                                           convert.joint_state_to_state(m))), deep)
@@ -80,8 +81,10 @@ class Plant:
 
     def wait_connected(self, *publishers):
         self.probe.spin_until(
+            # Matched, not only seen on the graph: a command sent before the controller's
+            # writer knows this reader is lost (volatile).
             lambda: all(p.get_subscription_count() >= 1 for p in publishers)
-            and self.probe.node.count_publishers(contract.VOLTAGE_TOPIC) >= 1,
+            and self.voltage_sub.get_publisher_count() >= 1,
             timeout=WAIT_S, what='the controller connected')
 
     def send_state(self, x, stamp_ns: int | None = None):
