@@ -27,7 +27,7 @@ from rwbike_bringup.study.spec import (
 )
 from rwbike_control.supervisor_config import SupervisorConfig
 from rwbike_control.supervisor_output import FAULT_FALLEN
-from rwbike_msgs_py import contract
+from rwbike_msgs_py import contract, convert
 
 
 class RunError(Exception):
@@ -137,11 +137,11 @@ ERROR_WINDOWS_S = ((0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 3.0))
 
 
 def _tilts_by_stamp(messages) -> dict[int, float]:
+    # The contract's conversions read the decoded bag messages as they read rclpy's.
     tilts = {}
     for m in messages:
-        msg = m.message
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        tilts.setdefault(stamp, float(msg.position[list(msg.name).index(contract.TILT_JOINT)]))
+        tilts.setdefault(convert.stamp_to_ns(m.message.header.stamp),
+                         float(convert.joint_state_to_state(m.message)[0]))
     return tilts
 
 
