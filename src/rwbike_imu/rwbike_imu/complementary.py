@@ -76,7 +76,7 @@ from rwbike_imu.estimate import (
     check_adaptive_thresholds,
     wrap_angle,
 )
-from rwbike_imu.samples import SampleGate
+from rwbike_imu.samples import GatedEstimator, SampleGate
 
 #: Smoothing of the gyro for the rest test (s).
 REST_SMOOTHING_S = 0.1
@@ -199,7 +199,7 @@ def accel_roll(accel) -> float:
 
 
 
-class ComplementaryFilter:
+class ComplementaryFilter(GatedEstimator):
     """The tilt estimator: feed it raw IMU samples in stamp order with :meth:`update`.
 
     Parameters
@@ -216,20 +216,6 @@ class ComplementaryFilter:
         #: Restarts of time (a stamp more than ``stamp_reset_s`` back), each a :meth:`reset`.
         self.resets = 0
         self._start()
-
-    @property
-    def rejected(self) -> dict:
-        """Refused samples per reason of :data:`REJECT_REASONS`."""
-        return self._gate.rejected
-
-    @property
-    def last_rejection(self) -> str:
-        """Why the most recent sample was refused ('' before any)."""
-        return self._gate.last_rejection
-
-    @last_rejection.setter
-    def last_rejection(self, message: str) -> None:
-        self._gate.last_rejection = str(message)
 
     def _start(self) -> None:
         """The estimation state of a filter that has seen no sample (counters apart)."""

@@ -66,7 +66,7 @@ from rwbike_imu.estimate import (
     check_adaptive_thresholds,
     wrap_angle,
 )
-from rwbike_imu.samples import SampleGate
+from rwbike_imu.samples import GatedEstimator, SampleGate
 
 #: White noise of the simulated plant's IMU (``rwbike_plant.sensors`` defaults: 0.005 rad/s
 #: and 0.03 m/s² per sample at 200 Hz) as densities (σ / √f).
@@ -236,7 +236,7 @@ class KalmanEstimate(Estimate):
     tilt_acc_rad_s2: float   #: θ̈ used in the rotation correction (rad/s²)
 
 
-class TiltKalmanFilter:
+class TiltKalmanFilter(GatedEstimator):
     """Tilt and gyro bias from raw IMU samples in stamp order (see the module docstring).
 
     Parameters
@@ -313,20 +313,6 @@ class TiltKalmanFilter:
         self._t_ns = int(state.stamp_ns)
         self._last_gyro_x = (state.gyro_x_rad_s if state.gyro_x_rad_s is not None
                              else state.gyro_bias_rad_s)
-
-    @property
-    def rejected(self) -> dict:
-        """Refused samples per reason."""
-        return self._gate.rejected
-
-    @property
-    def last_rejection(self) -> str:
-        """Why the most recent sample was refused ('' before any)."""
-        return self._gate.last_rejection
-
-    @last_rejection.setter
-    def last_rejection(self, message: str) -> None:
-        self._gate.last_rejection = str(message)
 
     @property
     def initialised(self) -> bool:

@@ -97,3 +97,24 @@ class SampleGate:
         self.rejected[reason] += 1
         self.last_rejection = message
         raise RejectedSampleError(reason, message)
+
+
+class GatedEstimator:
+    """What every estimator exposes of its :class:`SampleGate` (``self._gate``): the refusal
+    counts and the latest refusal's message (settable, e.g. by a node for a wrong frame)."""
+
+    _gate: SampleGate
+
+    @property
+    def rejected(self) -> dict:
+        """Refused samples per reason of :data:`REJECT_REASONS`."""
+        return self._gate.rejected
+
+    @property
+    def last_rejection(self) -> str:
+        """Why the most recent sample was refused ('' before any)."""
+        return self._gate.last_rejection
+
+    @last_rejection.setter
+    def last_rejection(self, message: str) -> None:
+        self._gate.last_rejection = str(message)
