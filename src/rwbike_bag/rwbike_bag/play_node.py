@@ -14,10 +14,12 @@ import math
 import sys
 import time
 
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import ReliabilityPolicy
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
@@ -26,20 +28,26 @@ from rwbike_bag.errors import BagError
 from rwbike_bag.playback import PlaybackSchedule
 from rwbike_bag.qos import playback_qos
 from rwbike_bag.reader import BagInfo, bag_info, read_messages, resolve_topic
-from rwbike_msgs_py import contract, entry, shutdown
+from rwbike_msgs_py import contract, entry
 from rwbike_msgs_py.argtypes import nonnegative_float, positive_float, positive_int
 from rwbike_msgs_py.contract import CLOCK_QOS, CLOCK_TOPIC
 from rwbike_msgs_py.convert import ns_to_stamp
 
 DEFAULT_CLOCK_HZ = 40.0
-#: Longest single wait (s): how quickly the loop notices Ctrl-C and /clock deadlines.
+#: Longest the timer sleeps (s): how often the wait for subscribers looks again.
 MAX_WAIT_S = 0.05
+#: Most messages published in one timer callback, so a stop signal is seen between batches.
+MAX_BATCH = 200
 #: How long the player waits at the end for reliable subscribers to acknowledge (s).
 ACK_TIMEOUT_S = 2.0
 
 
 class Player(Node):
     """Publishes the messages of a bag in log-time order at ``rate`` times their pace.
+
+    Driven by one steady-clock timer, re-armed for the next due message or ``/clock``
+    instant, so the node is spun like any other (:func:`rwbike_msgs_py.entry.run_node`);
+    its :attr:`finished` future completes after the last pass.
 
     Parameters
     ----------
@@ -53,19 +61,31 @@ class Player(Node):
         Skip the first seconds of the bag (s), ≥ 0.
     clock_hz : float or None
         Publish ``/clock`` at this rate; ``None`` for no clock.
+    loop : bool
+        Play the bag again and again (until stopped).
+    wait_for_subscribers_s : float
+        Before playing, wait up to this long (s, wall clock) until every topic has
+        ``min_subscribers`` subscribers; 0: do not wait.
+    min_subscribers : int
+        How many subscribers per topic that wait is for, ≥ 1.
     """
 
     def __init__(self, info: BagInfo, topics: list[str], rate: float = 1.0,
                  start_offset_s: float = 0.0, clock_hz: float | None = None,
-                 node_name: str = contract.PLAYER_NODE):
+                 loop: bool = False, wait_for_subscribers_s: float = 0.0,
+                 min_subscribers: int = 1, node_name: str = contract.PLAYER_NODE):
         super().__init__(node_name)
         self.info = info
         self.topics = list(topics)
         self.rate = float(rate)
+        self.loop = bool(loop)
         self.start_ns = info.start_time_ns + int(round(start_offset_s * 1e9))
         self.clock_hz = clock_hz
         self.schedule = PlaybackSchedule(self.start_ns, self.rate, clock_hz)
         self.published = 0
+        #: Completes (True) once the last pass has been published and acknowledged.
+        self.finished = Future()
+        self._min_subscribers = int(min_subscribers)
         self._bag_pubs = {}
         for topic in self.topics:
             meta = info.topics[topic]
@@ -74,55 +94,89 @@ class Player(Node):
                                                           qos)
         self._clock_pub = (self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
                            if clock_hz else None)
+        self._messages = None            # the pass's message iterator
+        self._next = None                # the next message to publish (read ahead)
+        self._wall0 = self._next_clock = 0.0
+        self._last_ns = self.start_ns
+        self._wait_until = (time.monotonic() + wait_for_subscribers_s
+                            if wait_for_subscribers_s > 0 else None)
+        self._timer = self.create_timer(0.0, self._on_timer,
+                                        clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
-    def wait_for_subscribers(self, executor, timeout_s: float, count: int = 1) -> bool:
-        """Spin until every publisher has ``count`` subscribers, at most ``timeout_s``.
+    def _subscribers_short(self) -> list[str]:
+        return [t for t, p in self._bag_pubs.items()
+                if p.get_subscription_count() < self._min_subscribers]
 
-        Returns True if they came; otherwise warns (naming the topics) and returns False.
-        """
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if all(p.get_subscription_count() >= count for p in self._bag_pubs.values()):
-                return True
-            if shutdown.stop_requested():
-                raise ExternalShutdownException()
-            executor.spin_once(timeout_sec=MAX_WAIT_S)
-        short = [t for t, p in self._bag_pubs.items() if p.get_subscription_count() < count]
-        self.get_logger().warning(f'fewer than {count} subscribers after {timeout_s:g} s on: '
-                                  f'{short}')
-        return False
+    def _on_timer(self) -> None:
+        now = time.monotonic()
+        if self._wait_until is not None:
+            short = self._subscribers_short()
+            if short and now < self._wait_until:
+                self._arm(MAX_WAIT_S)
+                return
+            if short:
+                self.get_logger().warning(
+                    f'fewer than {self._min_subscribers} subscribers after waiting on: {short}')
+            self._wait_until = None
+        if self._messages is None:
+            self._begin_pass(now)
+        wake = self._publish_due(now)
+        if wake is None:
+            self._end_pass()
+        else:
+            self._arm(min(max(0.0, wake - time.monotonic()), MAX_WAIT_S))
+
+    def _begin_pass(self, now: float) -> None:
+        if self.published == 0:
+            self.get_logger().info(f'playing {self.info.path} at rate {self.rate:g}'
+                                   f'{" in a loop" if self.loop else ""}: '
+                                   f'{", ".join(self.topics)}')
+        self._messages = read_messages(self.info.path, self.topics, info=self.info,
+                                       start_time_ns=self.start_ns)
+        self._next = next(self._messages, None)
+        self._wall0 = now
+        self._next_clock = now if self._clock_pub is not None else math.inf
+        self._last_ns = self.start_ns
+
+    def _publish_due(self, now: float) -> float | None:
+        """Publish ``/clock`` if due and every message due by ``now`` (at most
+        :data:`MAX_BATCH`, so a stop signal is seen between batches); when to wake next
+        (monotonic s), or None at the end of the pass."""
+        schedule, clock = self.schedule, self._clock_pub is not None
+        for _ in range(MAX_BATCH):
+            if clock and now >= self._next_clock:
+                pending = self._last_ns if self._next is None else self._next.log_time_ns
+                self._publish_clock(schedule.clock_ns(now - self._wall0, pending))
+                self._next_clock = max(self._next_clock + schedule.clock_period_s, now)
+            if self._next is None:
+                return None
+            due = self._wall0 + schedule.due_s(self._next.log_time_ns)
+            if now < due:
+                return min(due, self._next_clock)
+            self._bag_pubs[self._next.topic].publish(self._next.data)
+            self.published += 1
+            self._last_ns = self._next.log_time_ns
+            self._next = next(self._messages, None)
+        return now
+
+    def _end_pass(self) -> None:
+        if self._clock_pub is not None:
+            self._publish_clock(self._last_ns)
+        self._messages = None
+        if self.loop:
+            self._arm(0.0)
+            return
+        self._timer.cancel()
+        self.wait_for_acks()
+        self.get_logger().info(f'published {self.published} messages from {self.info.path}')
+        self.finished.set_result(True)
+
+    def _arm(self, delay_s: float) -> None:
+        self._timer.timer_period_ns = max(1, int(delay_s * 1e9))
+        self._timer.reset()
 
     def _publish_clock(self, bag_ns: int) -> None:
         self._clock_pub.publish(Clock(clock=ns_to_stamp(max(0, bag_ns))))
-
-    def play_once(self, executor) -> None:
-        """Play the bag from the start offset to its end once, as :attr:`schedule` says."""
-        schedule = self.schedule
-        wall0 = time.monotonic()
-        clock = self._clock_pub is not None
-        next_clock = wall0 if clock else math.inf
-        last_ns = self.start_ns
-        for m in read_messages(self.info.path, self.topics, info=self.info,
-                               start_time_ns=self.start_ns):
-            due = wall0 + schedule.due_s(m.log_time_ns)
-            while True:
-                now = time.monotonic()
-                if now >= next_clock:
-                    self._publish_clock(schedule.clock_ns(now - wall0, m.log_time_ns))
-                    next_clock = max(next_clock + schedule.clock_period_s, now)
-                if now >= due:
-                    break
-                if shutdown.stop_requested() or not self.context.ok():
-                    raise ExternalShutdownException()
-                executor.spin_once(timeout_sec=max(0.0, min(due - now, next_clock - now,
-                                                            MAX_WAIT_S)))
-            if shutdown.stop_requested():
-                raise ExternalShutdownException()
-            self._bag_pubs[m.topic].publish(m.data)
-            self.published += 1
-            last_ns = m.log_time_ns
-        if clock:
-            self._publish_clock(last_ns)
 
     def wait_for_acks(self) -> None:
         """Give reliable subscribers the chance to receive the last messages."""
@@ -187,31 +241,16 @@ def open_player(args: argparse.Namespace) -> Player:
         raise BagError(f'--start-offset {args.start_offset:g} s is beyond the end of '
                            f'{info.path} ({info.duration_s:.3f} s long)')
     return Player(info, topics, rate=args.rate, start_offset_s=args.start_offset,
-                  clock_hz=args.clock)
-
-
-def play(args: argparse.Namespace, node: Player, executor) -> None:
-    """Wait for subscribers if asked, play (again and again with ``--loop``), wait for acks.
-
-    A stop signal ends it between two messages (``ExternalShutdownException``).
-    """
-    if args.wait_for_subscribers > 0:
-        node.wait_for_subscribers(executor, args.wait_for_subscribers, args.min_subscribers)
-    node.get_logger().info(f'playing {node.info.path} at rate {node.rate:g}'
-                           f'{" in a loop" if args.loop else ""}: {", ".join(node.topics)}')
-    node.play_once(executor)
-    while args.loop:
-        node.play_once(executor)
-    node.wait_for_acks()
-    node.get_logger().info(f'published {node.published} messages from {node.info.path}')
+                  clock_hz=args.clock, loop=args.loop,
+                  wait_for_subscribers_s=args.wait_for_subscribers,
+                  min_subscribers=args.min_subscribers)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``ros2 run rwbike_bag play``: :func:`rwbike_msgs_py.entry.run_node`."""
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
-    return entry.run_node(functools.partial(open_player, args), argv,
-                          spin=functools.partial(play, args), prog='play')
+    return entry.run_node(functools.partial(open_player, args), argv, prog='play')
 
 
 if __name__ == '__main__':

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 
 import rclpy
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
@@ -30,7 +30,6 @@ REFUSED_STATUS = 2
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
-             spin: Callable[[Node, Executor], None] | None = None,
              prog: str | None = None) -> int:
     """Run a node in this process until a stop signal or its own end; the exit status.
 
@@ -47,11 +46,6 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
     args : list of str, optional
         Command line for ``rclpy.init`` (``--ros-args ...``); ``sys.argv`` by default.
         Arguments rcl cannot parse are refused the same way.
-    spin : callable, optional
-        ``spin(node, executor)`` instead of spinning until the stop: for a node that drives
-        the executor itself (the bag player); it returns when done, and should end early
-        once :func:`rwbike_msgs_py.shutdown.stop_requested` (raising
-        ``ExternalShutdownException`` is fine).
     prog : str, optional
         Name in the refusal message; the executable's file name by default.
 
@@ -74,10 +68,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
             return _refuse(name, err)
         executor.add_node(node)
         stop = shutdown.stop_on_signals(node, getattr(node, 'finished', None))
-        if spin is None:
-            executor.spin_until_future_complete(stop)
-        else:
-            spin(node, executor)
+        executor.spin_until_future_complete(stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
