@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given
+from hypothesis import strategies as st
 
 from rwbike_plant import model
 from rwbike_plant.model import (
@@ -161,6 +163,27 @@ def test_integrate_holds_voltage_and_splits_duration():
         x_manual = rk4_step(lambda s: dynamics(params, s, 1.0), x_manual, h)
     np.testing.assert_allclose(x, x_manual, rtol=1e-14)
     assert x[3] > 0 and x[1] < 0  # a positive voltage spins the wheel up and tips the frame
+
+
+def _finite(scale: float):
+    return st.floats(-scale, scale, allow_nan=False, allow_infinity=False)
+
+
+@given(state=st.tuples(_finite(1.5), _finite(20.0), _finite(1e4), _finite(500.0)),
+       voltage=_finite(24.0), duration=st.floats(1e-6, 0.05), disturbance=_finite(1.0),
+       name=st.sampled_from(PRESETS))
+def test_integrate_is_rk4_of_the_dynamics_to_the_last_bit(state, voltage, duration,
+                                                          disturbance, name):
+    """The plant's float-only integrator is :func:`rk4_step` of :func:`dynamics`, exactly."""
+    params = preset(name)
+    n = max(1, math.ceil(duration / 0.001 - 1e-9))
+    expected = np.array(state, dtype=float)
+    for _ in range(n):
+        expected = rk4_step(lambda s: dynamics(params, s, voltage, disturbance), expected,
+                            duration / n)
+    got = integrate(params, state, voltage, duration, step=0.001,
+                    disturbance_torque=disturbance)
+    assert np.array_equal(got, expected), (got, expected)
 
 
 @pytest.mark.parametrize('bad, match', [

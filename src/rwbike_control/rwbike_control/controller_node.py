@@ -189,7 +189,7 @@ class ControllerNode(Node):
             # command topic no plant has started yet: there is nobody to send it to.)
             if self._voltage_pub is not None:
                 self._voltage_pub.publish(convert.voltage_msg(tick.voltage))
-            if tick.state is not None:
+            if tick.state is not None and self._estimate_pub.get_subscription_count():
                 self._estimate_pub.publish(convert.state_to_joint_state(tick.state, tick.t_ns))
             if tick.ready is not None:
                 self._ready_pub.publish(Bool(data=tick.ready))

@@ -319,11 +319,27 @@ def integrate(params: BikeParameters, x: np.ndarray, voltage: float, duration: f
     step = check_positive(step, 'step')
     n = max(1, int(math.ceil(duration / step - 1e-9)))
     h = duration / n
-    x = np.asarray(x, dtype=float)
+    # :func:`rk4_step` of :func:`dynamics` on plain floats, the operations in the same order
+    # (so the same bits), without building a numpy array per stage: the plant's hot path.
+    a, b, inertia = params.a, params.b, params.wheel_inertia_kgm2
+    per_volt, damping = params.torque_per_volt, params.damping_nm_s
+    drive = per_volt * voltage
+    sin = math.sin
 
-    def f(s):
-        return dynamics(params, s, voltage, disturbance_torque)
+    def f(tilt, tilt_rate, wheel_speed):
+        torque = drive - damping * wheel_speed
+        tilt_acc = (b * sin(tilt) - torque + disturbance_torque) / a
+        return tilt_rate, tilt_acc, wheel_speed, torque / inertia - tilt_acc
 
+    x0, x1, x2, x3 = (float(v) for v in np.asarray(x, dtype=float))
+    half, sixth = 0.5 * h, h / 6.0
     for _ in range(n):
-        x = rk4_step(f, x, h)
-    return x
+        k10, k11, k12, k13 = f(x0, x1, x3)
+        k20, k21, k22, k23 = f(x0 + half * k10, x1 + half * k11, x3 + half * k13)
+        k30, k31, k32, k33 = f(x0 + half * k20, x1 + half * k21, x3 + half * k23)
+        k40, k41, k42, k43 = f(x0 + h * k30, x1 + h * k31, x3 + h * k33)
+        x0 = x0 + sixth * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
+        x1 = x1 + sixth * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+        x2 = x2 + sixth * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+        x3 = x3 + sixth * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
+    return np.array([x0, x1, x2, x3])

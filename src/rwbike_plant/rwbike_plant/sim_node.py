@@ -214,15 +214,18 @@ class PlantNode(Node):
     # --- publishing -------------------------------------------------------------------------
 
     def _publish(self, samples: Samples) -> None:
+        # A stream nobody reads is not built (its QoS is volatile: a reader matched later
+        # could not get these samples anyway); in lockstep, with ideal sensing, that is
+        # three of the four messages of a period.
         t = samples.stamp_ns
-        if samples.imu is not None:
+        if samples.imu is not None and self._imu_pub.get_subscription_count():
             self._imu_pub.publish(convert.raw_imu(
                 samples.imu.accel, samples.imu.gyro, t, contract.IMU_FRAME,
                 accel_variance=self._accel_var, gyro_variance=self._gyro_var))
-        if samples.encoder is not None:
+        if samples.encoder is not None and self._wheel_pub.get_subscription_count():
             self._wheel_pub.publish(convert.wheel_to_joint_state(
                 samples.encoder.angle, samples.encoder.speed, t))
-        if samples.truth is not None:
+        if samples.truth is not None and self._truth_pub.get_subscription_count():
             self._truth_pub.publish(convert.state_to_joint_state(samples.truth, t))
         if self._clock_pub is not None:
             self._publish_clock(t)
