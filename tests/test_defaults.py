@@ -52,6 +52,10 @@ UPRIGHT_DEG = 0.5
 START_WAIT_S = 90.0
 RUN_WAIT_S = BALANCE_S + 60.0
 TILT0 = math.radians(2.0)
+#: Runs of one case, when the earlier ones fell on a stalled host (:func:`stall`).
+ATTEMPTS = 3
+#: The controller's log line of a stale-input fault while it was driving the motor.
+STALE_FAULT = 'fault: motor off (stale:'
 
 
 class Watch:
@@ -117,17 +121,26 @@ def wait_balanced(processes, probe, watch: Watch, release_ns: int) -> np.ndarray
     return watch.tilt_deg(end_ns - convert.s_to_ns(1.0), end_ns)
 
 
-@pytest.mark.parametrize('order', sorted(ORDERS))
-@pytest.mark.parametrize('sensing', ['imu', 'ideal'])
-def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, sensing, order):
-    watch = Watch(ros_node)
-    procs = []
+def stall(processes, controller) -> str | None:
+    """Why a run that fell is no evidence against the nodes, or None: the controller's
+    inputs went stale while it drove the motor (:data:`STALE_FAULT` in its log), i.e. the
+    host stopped the loop for more than the stale timeout (seen with a second ``make test``
+    running on the same two cores: faults every second, the bike down)."""
+    count = processes.log_text(controller).count(STALE_FAULT)
+    return f'{count} stale-input faults while armed' if count else None
+
+
+def attempt(processes, probe, sensing: str, order: str):
+    """Start the three nodes in ``order``; (nodes, watch, tilt of the last second, tilt
+    since the release) once ``BALANCE_S`` after the release is on ``state/true``."""
+    watch = Watch(probe)
+    nodes = {}
     for i, which in enumerate(ORDERS[order]):
         if i:
-            ros_node.spin_for(GAP_S)
-        procs.append(start(processes, which, sensing))
-    ros_node.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
-                        what='the plant letting go of the bike\n' + processes.log_tails())
+            probe.spin_for(GAP_S)
+        nodes[which] = start(processes, which, sensing)
+    probe.spin_until(lambda: watch.releases, timeout=START_WAIT_S,
+                     what='the plant letting go of the bike\n' + processes.log_tails())
     release = watch.releases[0]
     held = [x for t, x in watch.truth if t < release]
     # The held bike: at its initial state until the release (the first samples seen).
@@ -135,15 +148,38 @@ def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, s
         f'{len(held)} held samples before the release at {release} ns (releases seen: '
         f'{watch.releases}); first state/true samples: {watch.truth[:2]}\n'
         + processes.log_tails())
-    end = wait_balanced(processes, ros_node, watch, release)
-    after = watch.tilt_deg(release, release + convert.s_to_ns(BALANCE_S))
-    assert end.size > 50 and np.abs(end).max() < UPRIGHT_DEG, (
-        f'|tilt| up to {np.abs(end).max():.3f}° at the end of {BALANCE_S:g} s (max '
-        f'{np.abs(after).max():.2f}° after the release)\n{processes.log_tails()}')
-    assert watch.ready and watch.ready[-1] is True
-    for proc in reversed(procs):
-        assert processes.stop(proc) == 0, processes.log_tails()
+    end = wait_balanced(processes, probe, watch, release)
+    return nodes, watch, end, watch.tilt_deg(release, release + convert.s_to_ns(BALANCE_S))
+
+
+def stop_cleanly(processes, nodes: dict, order: str) -> None:
+    for which in reversed(ORDERS[order]):
+        assert processes.stop(nodes[which]) == 0, processes.log_tails()
     assert 'Traceback' not in processes.log_tails()
+
+
+@pytest.mark.parametrize('order', sorted(ORDERS))
+@pytest.mark.parametrize('sensing', ['imu', 'ideal'])
+def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, sensing, order):
+    """Upright within 0.5° at the end of 20 s. A run that fell while the host stalled the
+    loop (:func:`stall`) is made again with new processes, up to ``ATTEMPTS`` times; a fall
+    without a stall fails at once."""
+    stalls = []
+    for _ in range(ATTEMPTS):
+        nodes, watch, end, after = attempt(processes, ros_node, sensing, order)
+        upright = end.size > 50 and np.abs(end).max() < UPRIGHT_DEG
+        why = None if upright else stall(processes, nodes['controller'])
+        if why is None:
+            break
+        stalls.append(why)
+        stop_cleanly(processes, nodes, order)
+        watch.close()
+    assert upright, (
+        f'|tilt| up to {np.abs(end).max():.3f}° at the end of {BALANCE_S:g} s (max '
+        f'{np.abs(after).max():.2f}° after the release); earlier attempts that fell on a '
+        f'stalled host: {stalls}\n{processes.log_tails()}')
+    assert watch.ready and watch.ready[-1] is True
+    stop_cleanly(processes, nodes, order)
     watch.close()
 
 
