@@ -119,14 +119,16 @@ class Player(Node):
                     f'fewer than {self._min_subscribers} subscribers after waiting on: {short}')
             self._wait_until = None
         if self._messages is None:
-            self._begin_pass(now)
+            now = self._begin_pass()
         wake = self._publish_due(now)
         if wake is None:
             self._end_pass()
         else:
             self._arm(min(max(0.0, wake - time.monotonic()), MAX_WAIT_S))
 
-    def _begin_pass(self, now: float) -> None:
+    def _begin_pass(self) -> float:
+        """Open the bag at the start offset; the pass begins now (returned, monotonic s),
+        after the first pass's log line."""
         if self.published == 0:
             self.get_logger().info(f'playing {self.info.path} at rate {self.rate:g}'
                                    f'{" in a loop" if self.loop else ""}: '
@@ -134,9 +136,10 @@ class Player(Node):
         self._messages = read_messages(self.info.path, self.topics, info=self.info,
                                        start_time_ns=self.start_ns)
         self._next = next(self._messages, None)
-        self._wall0 = now
+        self._wall0 = now = time.monotonic()
         self._next_clock = now if self._clock_pub is not None else math.inf
         self._last_ns = self.start_ns
+        return now
 
     def _publish_due(self, now: float) -> float | None:
         """Publish ``/clock`` if due and every message due by ``now`` (at most
