@@ -629,7 +629,11 @@ def _rwbike(*args) -> subprocess.CompletedProcess:
 def test_mpc_failure_falls_back_to_lqr_latches_and_resumes(tmp_path, processes, ros_node,
                                                            strategy, fault):
     obs = Observer(ros_node)
-    duration = 3.5
+    # The switches happen on the test's view of the run, which can lag the loop by seconds
+    # of simulated time on a loaded machine (under a second `make test`, "1 s after the
+    # release" as the test saw it was the end of a 3.5 s run, with no period left for the
+    # fault): the 7 s after the first switch are that room.
+    duration = 8.0
     run = LockstepRun(tmp_path, ros_node, processes, obs, strategy, 'ideal', 1.0, duration,
                       record=ANALYSIS_TOPICS,
                       controller_params={'lockstep_wait_timeout_s': 5.0})
