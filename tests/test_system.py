@@ -448,8 +448,13 @@ def test_switching_mid_run_is_bumpless(tmp_path, ros_node, before, after):
         loop.resume('plant')
         switched.append((result, t_p))
 
-    run = run_lockstep(tmp_path, ros_node, before, 'ideal', 2.0, 2.0, during=during,
+    # 5 s: the switch is at 0.5 s of the test's view of the run, which can lag the loop by
+    # more than a second of simulated time on a loaded machine (with 2 s, the plant had
+    # ended before the test paused it, and there was no tick left after the switch).
+    run = run_lockstep(tmp_path, ros_node, before, 'ideal', 2.0, 5.0, during=during,
                        label=f'switch {before}->{after}')
+    assert switched and switched[0][1] < run.estimates[-1][0], (
+        f'the switch came after the last tick: {switched}')
     assert switched and switched[0][0].successful, switched
     est, volts = run.estimates, run.voltages
     # Ideal sensing: the state used at t_k is the true state at t_k.
