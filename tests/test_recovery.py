@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rwbike_control.recovery import regions
-from rwbike_control.recovery.bisection import bisect
+from rwbike_control.recovery.bisection import bisect, bisect_near
 from rwbike_control.recovery.closed import (
     FELL,
     RECOVERED,
@@ -56,6 +56,35 @@ def test_bad_brackets_are_refused(lo, hi, resolution, match):
 def test_checked_ends_report_an_edge_outside_the_bracket():
     assert bisect(lambda v: False, 1.0, 2.0, 0.1, check_ends=True).hi == 1.0
     assert bisect(lambda v: True, 1.0, 2.0, 0.1, check_ends=True).lo == 2.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(edge=st.floats(0.01, 3.14), centre=st.floats(0.0, 3.2))
+def test_a_bracket_near_a_guess_finds_the_edge_wherever_it_is(edge, centre):
+    """The ROS loop's bisection: the edge is found inside [floor, ceiling] even when the
+    guess it starts from (the offline figure) is off by more than the half-width."""
+    asked = []
+
+    def recovers(v):
+        asked.append(v)
+        return v <= edge
+    b = bisect_near(recovers, centre, 0.05, 0.0, 3.15, 2e-3)
+    assert b.lo <= edge < b.hi and b.width <= 2e-3
+    assert b.lo_tested and b.hi_tested
+    assert len(asked) == len(set(asked)) == b.tests  # no tilt run twice
+
+
+@pytest.mark.parametrize('always, lo, hi', [(True, 3.15, 3.15), (False, 0.0, 0.0)])
+def test_a_bracket_near_a_guess_says_when_the_edge_is_beyond_its_range(always, lo, hi):
+    b = bisect_near(lambda v: always, 1.0, 0.05, 0.0, 3.15, 2e-3)
+    assert (b.lo, b.hi) == (lo, hi) and not (b.hi_tested if always else b.lo_tested)
+
+
+@pytest.mark.parametrize('centre, half_width, match', [
+    (math.nan, 0.05, 'centre must be finite'), (1.0, 0.0, 'half_width > 0')])
+def test_a_bracket_near_a_bad_guess_is_refused(centre, half_width, match):
+    with pytest.raises(ValueError, match=match):
+        bisect_near(lambda v: True, centre, half_width, 0.0, 3.15)
 
 
 T = np.linspace(0.0, 6.0, 601)

@@ -14,7 +14,7 @@ run's last second and at its end, and the controller counted no fall; a run is s
 soon as a report shows the bike beyond the fall limit (25°). A run in which the controller
 computed a tick without its samples (``stale_ticks``) is not a clean lockstep run and is run again.
 
-:func:`ros_limit` bisects :func:`lockstep_run` over a bracket (near the offline figure, so
+:func:`ros_limit` bisects :func:`lockstep_run` over a bracket (first near the offline figure, so
 that few runs are needed: each takes several seconds of wall time); :func:`ros_section` is
 the ``ros_loop`` entry of ``rwbike recoverable --ros-loop`` (docs/recoverability.md).
 """
@@ -31,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from rwbike_bringup.loop import prepare_loop
 from rwbike_bringup.probe import Probe, deep
-from rwbike_control.recovery.bisection import Bracket, bisect
+from rwbike_control.recovery.bisection import Bracket, bisect_near
 from rwbike_control.recovery.closed import RecoveryCriterion
 from rwbike_msgs_py import contract, convert
 from rwbike_msgs_py.timing import CONTROL_PERIOD_S
@@ -230,10 +230,13 @@ class RosLimit:
                          for t, r in self.runs]}
 
 
-def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
+def ros_limit(strategy: str, sensing: str, centre_deg: float, ceiling_deg: float,
               resolution_deg: float, duration_s: float, log_dir: Path,
               progress=None, direction: int = 1) -> RosLimit:
-    """Bisect the ROS loop's recovery between ``lo_deg`` and ``hi_deg`` (both tested first).
+    """Bisect the ROS loop's recovery in ``centre_deg ± ROS_BRACKET_DEG`` (both ends tested
+    first), moved up to ``ceiling_deg`` or down to 0 when the edge is outside it
+    (:func:`rwbike_control.recovery.bisection.bisect_near`): the offline figure is only the
+    first guess (the ROS loop holds the bike before it lets go; the offline IMU loop does not).
 
     The bisected value is the tilt's magnitude; ``direction`` (1 or -1) its sign.
 
@@ -267,7 +270,8 @@ def ros_limit(strategy: str, sensing: str, lo_deg: float, hi_deg: float,
                            f'{run.stale_ticks})')
 
     try:
-        bracket = bisect(recovers, lo_deg, hi_deg, resolution_deg, check_ends=True)
+        bracket = bisect_near(recovers, centre_deg, ROS_BRACKET_DEG, 0.0, ceiling_deg,
+                              resolution_deg)
     finally:
         probe.close()
     return RosLimit(strategy, sensing, bracket, runs, direction)
@@ -303,9 +307,10 @@ def ros_section(report: dict, strategy: str, sensings, log_dir: Path,
         found = {}
         for way, centre in centres.items():
             centre = centre or limit or 3.0
+            ceiling = max(limit or centre, centre) + ROS_BRACKET_DEG
             found[way] = ros_limit(
-                strategy, sensing, centre - ROS_BRACKET_DEG, centre + ROS_BRACKET_DEG,
-                ROS_RESOLUTION_DEG, ROS_DURATION_S, log_dir, progress=progress,
+                strategy, sensing, centre, ceiling, ROS_RESOLUTION_DEG, ROS_DURATION_S,
+                log_dir, progress=progress,
                 direction=1 if way == 'positive' else -1).as_dict()
         worst = min(found.values(), key=lambda d: d['recoverable_deg'])
         data = {'recoverable_deg': worst['recoverable_deg'],

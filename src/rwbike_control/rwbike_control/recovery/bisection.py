@@ -122,3 +122,57 @@ def bisect(predicate: Callable[[float], bool], lo: float, hi: float,
         else:
             hi, hi_tested = mid, True
     return Bracket(lo, hi, len(history), lo_tested, hi_tested, tuple(history))
+
+
+def bisect_near(predicate: Callable[[float], bool], centre: float, half_width: float,
+                floor: float, ceiling: float,
+                resolution: float = DEFAULT_RESOLUTION_DEG) -> Bracket:
+    """:func:`bisect` (ends tested) in ``centre ± half_width``, moved once if the edge is
+    outside it: up to ``ceiling`` when the top is still true, down to ``floor`` when the
+    bottom is already false. For an expensive predicate whose edge is usually near a
+    cheaper estimate (the ROS loop near the offline figure), but need not be.
+
+    Parameters
+    ----------
+    predicate : callable
+        ``predicate(value) -> bool``, true below its edge and false above it.
+    centre, half_width : float
+        The first bracket, ``half_width > 0``; it is clipped to ``[floor, ceiling]``.
+    floor, ceiling : float
+        Where the edge can be at all, ``floor < ceiling`` (e.g. 0 and just beyond the
+        physical limit).
+    resolution : float
+        As :func:`bisect`.
+
+    Returns
+    -------
+    Bracket
+        Tests and history of both bisections; ``lo == hi`` with ``hi_tested`` false (or
+        ``lo_tested`` false) when the edge is at or beyond ``ceiling`` (``floor``).
+
+    Raises
+    ------
+    ValueError
+        For a bracket that is not finite or empty, or a resolution <= 0.
+    """
+    floor, ceiling, resolution = _check_bracket(floor, ceiling, resolution)
+    if not (math.isfinite(half_width) and half_width > 0 and math.isfinite(centre)):
+        raise ValueError(f'the centre must be finite and half_width > 0, got {centre!r} and '
+                         f'{half_width!r}')
+    lo, hi = max(floor, centre - half_width), min(ceiling, centre + half_width)
+    if hi - lo <= resolution:  # the first bracket is outside [floor, ceiling]
+        lo, hi = floor, ceiling
+    answers: dict[float, bool] = {}   # a value is asked once (the moved bracket's end)
+
+    def ask(value: float) -> bool:
+        if value not in answers:
+            answers[value] = bool(predicate(value))
+        return answers[value]
+
+    found = bisect(ask, lo, hi, resolution, check_ends=True)
+    if found.lo == found.hi and not found.hi_tested and hi < ceiling:
+        found = bisect(ask, hi, ceiling, resolution, check_ends=True)
+    elif found.lo == found.hi and not found.lo_tested and lo > floor:
+        found = bisect(ask, floor, lo, resolution, check_ends=True)
+    return Bracket(found.lo, found.hi, len(answers), found.lo_tested, found.hi_tested,
+                   tuple(answers.items()))
