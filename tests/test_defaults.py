@@ -250,5 +250,7 @@ def test_a_recorder_started_before_the_plant_has_the_held_bike_first(processes, 
     # The release is in the bag, and the analysis starts there.
     report, series = analyze_bag(out)
     assert report['t0_source'] == 'release' and series.t0_ns == release
-    assert report["held_s"] > 0.0 and series.tilt_rad[0] == pytest.approx(TILT0, abs=1e-4)
+    # (Realtime: the first sample after the release can come tens of ms after it on a loaded
+    # machine, the bike already moving; 1e-3 rad is what it falls in 50 ms uncontrolled.)
+    assert report["held_s"] > 0.0 and series.tilt_rad[0] == pytest.approx(TILT0, abs=1e-3)
     watch.close()

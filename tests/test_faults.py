@@ -863,9 +863,13 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     scanned = {'size': 0}
 
     def kill_recorder():
-        # Killed once two chunks holding 100 state/true samples are on disk: a condition on
-        # the file, however fast the run goes (the file is read again only when it grew).
-        if killed or not obs.truth or not mcap_file.exists():
+        # Killed once two chunks holding 100 state/true samples are on disk, and the test has
+        # seen 0.5 s of the run after the release: conditions on the file and the run, however
+        # fast the run goes (the file is read again only when it grew). The held samples
+        # alone can fill two chunks on a loaded machine: killed then, the bag had no sample
+        # after the release to analyse.
+        if (killed or not obs.truth or obs.t_ns() < RELEASE_NS + 500_000_000
+                or not mcap_file.exists()):
             return
         size = mcap_file.stat().st_size
         if size == scanned['size']:
