@@ -143,8 +143,10 @@ def attempt(processes, probe, sensing: str, order: str):
                      what='the plant letting go of the bike\n' + processes.log_tails())
     release = watch.releases[0]
     held = [x for t, x in watch.truth if t < release]
-    # The held bike: at its initial state until the release (the first samples seen).
-    assert held and all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held), (
+    # The held bike: at its initial state until the release (the first samples seen). The
+    # test may discover a plant started last only after the release, and then has none: the
+    # held samples themselves are judged by the recorder-first test, which waits for them.
+    assert all(np.array_equal(x, [TILT0, 0.0, 0.0, 0.0]) for x in held), (
         f'{len(held)} held samples before the release at {release} ns (releases seen: '
         f'{watch.releases}); first state/true samples: {watch.truth[:2]}\n'
         + processes.log_tails())
