@@ -537,12 +537,16 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         if not obs.truth:
             return
         if not bad:   # not before t_0: a probe publisher must not stand in for the filter
+            # As deep as the plant's writers: a sample a loaded reader missed at first is
+            # resent from the writer's history, which must still hold it (with depth 100 the
+            # filter once counted 365 of 368).
+            qos = contract.stream_qos(1.0 / contract.CONTROL_PERIOD_S)
             bad[contract.IMU_RAW_TOPIC] = (node.create_publisher(
-                Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS), _bad_raw_imu)
+                Imu, contract.IMU_RAW_TOPIC, qos), _bad_raw_imu)
             bad[contract.IMU_TOPIC] = (node.create_publisher(
-                Imu, contract.IMU_TOPIC, contract.STREAM_QOS), _bad_imu)
+                Imu, contract.IMU_TOPIC, qos), _bad_imu)
             bad[contract.WHEEL_TOPIC] = (node.create_publisher(
-                JointState, contract.WHEEL_TOPIC, contract.STREAM_QOS), _bad_wheel)
+                JointState, contract.WHEEL_TOPIC, qos), _bad_wheel)
         # Once the node and the recorder are matched (and a moment more: the matching is
         # seen by both ends at slightly different times), publish one bad message each.
         if not all(pub.get_subscription_count() >= 2 for pub, _ in bad.values()):

@@ -141,9 +141,22 @@ def test_a_process_logs_to_its_file_and_stops_on_sigint_with_its_status(tmp_path
         assert group.ended() == {'polite': 0}
 
 
-def test_a_process_that_ignores_sigint_is_killed(tmp_path):
+def test_a_process_that_ignores_sigint_is_killed_and_leaves_its_stack(tmp_path):
     with ProcessGroup(tmp_path) as group:
         proc = group.start_command('stubborn', _python(STUBBORN))
+        _until(lambda: _said(group, proc, 'running'), 'the program to run')
+        # SIGABRT first: faulthandler writes where the program was; it then dies of it.
+        assert group.stop(proc, timeout_s=0.5) == -signal.SIGABRT
+    log = (tmp_path / 'stubborn.log').read_text()
+    assert 'Fatal Python error: Aborted' in log, log
+    assert 'File "<string>", line 6 in <module>' in log, log   # its time.sleep
+
+
+def test_a_process_that_ignores_sigabrt_too_is_killed(tmp_path):
+    code = STUBBORN.replace('import signal, time\n',
+                            'import signal, time\nsignal.signal(signal.SIGABRT, signal.SIG_IGN)\n')
+    with ProcessGroup(tmp_path) as group:
+        proc = group.start_command('stubborn', _python(code))
         _until(lambda: _said(group, proc, 'running'), 'the program to run')
         assert group.stop(proc, timeout_s=0.5) == -signal.SIGKILL
 

@@ -10,8 +10,9 @@ what ``ros2 run`` starts; :data:`rwbike_bringup.nodes.NODES` names them) with
 
 Each process gets a session of its own (a Ctrl-C in the terminal reaches only the program
 that started it, which then stops its processes in order: a recorder must close its bag),
-its output in ``<log_dir>/<name>.log``, and is stopped by pid: SIGINT, then SIGKILL to its
-process group if it has not ended after a timeout. :meth:`ProcessGroup.pause` and
+its output in ``<log_dir>/<name>.log``, and is stopped by pid: SIGINT, then, if it has not
+ended after a timeout, SIGABRT (Python's faulthandler, on in every process, writes each
+thread's stack to the log: where it hung) and SIGKILL to its process group. :meth:`ProcessGroup.pause` and
 :meth:`ProcessGroup.resume` freeze and continue one (SIGSTOP/SIGCONT): the staged start of
 a lockstep run holds the plant that way (``docs/architecture.md``, Starting the processes).
 """
@@ -35,8 +36,13 @@ from rwbike_bringup.nodes import NodeSpec
 STOP_TIMEOUT_S = 10.0
 #: How long a SIGKILLed process may take to be reaped (s).
 KILL_WAIT_S = 5.0
-#: Environment of every process: unbuffered Python output, rcutils logs without colours.
-BASE_ENV = {'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0'}
+#: How long a process that did not end gets to write its stacks after SIGABRT (s).
+ABORT_WAIT_S = 2.0
+#: Environment of every process: unbuffered Python output, rcutils logs without colours,
+#: faulthandler on (a crash, or the SIGABRT of a process that would not stop, leaves the
+#: stack of every thread in the log).
+BASE_ENV = {'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0',
+            'PYTHONFAULTHANDLER': '1'}
 
 
 def config_dir() -> Path:
@@ -327,6 +333,7 @@ class ProcessGroup:
             try:
                 proc.wait(timeout=max(0.05, end - time.monotonic()))
             except subprocess.TimeoutExpired:
+                _abort(proc)
                 _kill_group(proc)
                 try:
                     proc.wait(timeout=KILL_WAIT_S)
@@ -364,6 +371,15 @@ class ProcessGroup:
 
     def __exit__(self, *exc) -> None:
         self.stop_all()
+
+
+def _abort(proc: subprocess.Popen) -> None:
+    """SIGABRT a process that would not stop and give it a moment to print its stacks."""
+    try:
+        os.kill(proc.pid, signal.SIGABRT)
+        proc.wait(timeout=ABORT_WAIT_S)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        pass
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
