@@ -440,7 +440,7 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         run.wait_end()
     finally:
         codes = run.stop()
-    assert codes['plant'] == 0 and codes['controller'] == 0, (codes, run.logs())
+    assert codes['plant'] == 0 and codes['controller'] == 0, f'{codes}\n{run.logs()}'
     assert codes['recorder'] == 0, codes
     periods = HELD_PERIODS + int(round(duration / PERIOD_S))
     assert len(obs.voltages) >= periods              # every tick answered, also while stale
@@ -579,7 +579,7 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         ros_node.wait(all_counted, timeout=WAIT_S)
     finally:
         codes = run.stop()
-    assert all(c == 0 for c in codes.values()), (codes, run.logs())
+    assert all(c == 0 for c in codes.values()), f'{codes}\n{run.logs()}'
     assert all(n >= 30 for n in sent.values()), sent
     periods = int(round(duration / PERIOD_S))
     check_clean_run(run, periods)
@@ -662,7 +662,7 @@ def test_mpc_failure_falls_back_to_lqr_latches_and_resumes(tmp_path, processes, 
         run.wait_end(during=during)
     finally:
         codes = run.stop()
-    assert all(c == 0 for c in codes.values()), (codes, run.logs())
+    assert all(c == 0 for c in codes.values()), f'{codes}\n{run.logs()}'
     assert [m for m, _ in steps] == [fault, 'none'], steps
     periods = int(round(duration / PERIOD_S))
     check_clean_run(run, periods)
@@ -823,7 +823,7 @@ def test_push_beyond_recovery_is_fallen_at_zero_volts_and_rearms_once_upright(
         ros_node.spin_until(balanced, timeout=2 * WAIT_S, what='3 s after re-arming')
     finally:
         codes = run.stop()
-    assert codes['plant'] == 0 and codes['controller'] == 0, (codes, run.logs())
+    assert codes['plant'] == 0 and codes['controller'] == 0, f'{codes}\n{run.logs()}'
     k_fall = fallen()[0]
     v_fall = dict(obs.changes())[k_fall]
     assert v_fall[contract.DIAG_KEY_FAULT] == 'fallen' and v_fall['voltage_v'] == '0'
@@ -894,7 +894,7 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     finally:
         codes = run.stop()
     assert codes['recorder'] == -signal.SIGKILL and killed, codes
-    assert codes['plant'] == 0 and codes['controller'] == 0, (codes, run.logs())
+    assert codes['plant'] == 0 and codes['controller'] == 0, f'{codes}\n{run.logs()}'
     check_clean_run(run, int(round(duration / PERIOD_S)))   # the loop did not notice
     assert not (run.bag_dir / 'metadata.yaml').exists()
 
