@@ -29,7 +29,8 @@ DIAG_KEYS = {'report', 'estimator', 'accepted', 'rejected', 'rejected_wrong_fram
              'rejected_non_finite', 'rejected_out_of_range', 'rejected_stamp_not_increasing',
              'rejected_accel_unusable', 'reinitialisations', 'resets',
              'dropped_non_finite_output', 'calibrated', 'calibration', 'gyro_bias_x_rad_s',
-             'accel_weight', 'roll_rad', 'last_rejection'}
+             'accel_weight', 'roll_rad', 'last_rejection',
+             contract.diag_key_publishers(contract.IMU_RAW_TOPIC)}
 ESTIMATOR_DIAG_KEYS = {
     'complementary': {'gyro_bias_y_rad_s', 'gyro_bias_z_rad_s', 'calibration_samples',
                       'calibration_windows', 'calibration_refusals', 'calibration_last_refusal',
@@ -127,6 +128,7 @@ def test_static_tilt_converges_and_the_gyro_bias_is_removed(processes, ros_node,
                          what='the calibration in /diagnostics')
     assert float(raw.diag['gyro_bias_x_rad_s']) == pytest.approx(0.02, abs=0.002)
     assert raw.diag['rejected'] == '0'
+    assert raw.diag[contract.diag_key_publishers(contract.IMU_RAW_TOPIC)] == '1'  # the test's
     assert raw.diag['estimator'] == estimator and raw.diag['calibrated'] == 'True'
     assert 0.0 <= float(raw.diag['accel_weight']) <= 1.0
     keys = set(raw.diag) - {'message'}

@@ -70,10 +70,11 @@ class ControllerNode(Node):
         # filter publishes, is connected to this node: so the command topic is offered only
         # once it is, and the filter's sample stamped t_0 cannot be lost to discovery.
         self._waiting_for = {contract.IMU_TOPIC} & set(inputs) if self.lockstep else set()
-        for topic, (msg_type, callback) in inputs.items():
-            self.create_subscription(msg_type, topic, callback, contract.STREAM_QOS,
-                                     event_callbacks=SubscriptionEventCallbacks(
-                                         matched=partial(self._on_input_matched, topic)))
+        self._input_subs = {
+            topic: self.create_subscription(msg_type, topic, callback, contract.STREAM_QOS,
+                                            event_callbacks=SubscriptionEventCallbacks(
+                                                matched=partial(self._on_input_matched, topic)))
+            for topic, (msg_type, callback) in inputs.items()}
         self._voltage_pub = None
         if not self._waiting_for:
             self._offer_command_topic()
@@ -211,6 +212,8 @@ class ControllerNode(Node):
             values[contract.DIAG_KEY_STRATEGY] = out.active
             values[contract.DIAG_KEY_FAULT] = out.fault_text
         values.update(status.values)
+        values.update({contract.diag_key_publishers(topic): sub.get_publisher_count()
+                       for topic, sub in self._input_subs.items()})
         array = DiagnosticArray(status=[convert.diagnostic_status(
             f'{self.get_name()}: control loop', self.get_fully_qualified_name(), status.level,
             status.message, values)])

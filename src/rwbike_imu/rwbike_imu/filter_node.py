@@ -112,7 +112,8 @@ class FilterNode(Node):
         self._pub = self.create_publisher(Imu, contract.IMU_TOPIC, contract.STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
                                                contract.DIAGNOSTICS_QOS)
-        self.create_subscription(Imu, contract.IMU_RAW_TOPIC, self._on_raw, contract.STREAM_QOS)
+        self._raw_sub = self.create_subscription(Imu, contract.IMU_RAW_TOPIC, self._on_raw,
+                                                 contract.STREAM_QOS)
         self.add_post_set_parameters_callback(self._apply_parameters)
         # Wall clock: diagnostics keep coming while a lockstep simulation waits.
         self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
@@ -232,6 +233,8 @@ class FilterNode(Node):
                        'dropped_non_finite_output': self.non_finite_output})
         values.update(estimator_status(f))
         values['last_rejection'] = f.last_rejection
+        values[contract.diag_key_publishers(contract.IMU_RAW_TOPIC)] = (
+            self._raw_sub.get_publisher_count())
         # The status keeps its name (tools and layouts look for it); 'estimator' says which.
         status = convert.diagnostic_status(f'{self.get_name()}: complementary filter',
                                            'rwbike_imu', level, message, values)

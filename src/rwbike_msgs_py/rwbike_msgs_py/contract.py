@@ -47,6 +47,15 @@ STATE_JOINTS = (TILT_JOINT, WHEEL_JOINT)
 # '' (or 'none') when there is none.
 DIAG_KEY_STRATEGY = 'strategy'
 DIAG_KEY_FAULT = 'fault'
+
+
+def diag_key_publishers(topic: str) -> str:
+    """Key of a node's DiagnosticStatus value that counts the publishers its subscription
+    to ``topic`` is matched with (the reader's side of discovery: what it can receive from),
+    ``'publishers:<topic>'``."""
+    return f'publishers:{topic}'
+
+
 #: Key of the plant's DiagnosticStatus value that says when it let go of the held bike
 #: (exact decimal seconds on the plant's clock, ``convert.exact_s``; '' while it holds): the
 #: bag analysis takes it as t_0. A status is published at that instant, stamped with it.
