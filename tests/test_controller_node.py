@@ -155,6 +155,8 @@ def test_strategy_parameter_switches_at_run_time(processes, ros_node, strategy):
     plant.feed_until(lambda: plant.diag.get(contract.DIAG_KEY_STRATEGY) == strategy,
                      what=f'{strategy} active')
     assert get_params(ros_node, ['strategy']) == {'strategy': strategy}
+    # Its one input (ideal sensing) is matched with one publisher, the test's.
+    assert plant.diag[contract.diag_key_publishers(contract.TRUE_STATE_TOPIC)] == '1', plant.diag
 
 
 def test_rebuild_parameters_apply(processes, ros_node):
@@ -188,7 +190,11 @@ def test_rebuild_parameters_apply(processes, ros_node):
 ])
 def test_solver_parameters_switch_at_run_time(processes, ros_node, tmp_path, name, strategy,
                                               solver):
-    start_controller(processes, {'strategy': strategy},
+    # What is judged is the command of the new solver, not timing: the test's own samples
+    # may come late and an sqp solve may take longer than the budget on a loaded machine
+    # (realtime), and a stale fault or the LQR fallback would hide the command.
+    start_controller(processes, {'strategy': strategy, 'stale_timeout_s': 2.0,
+                                 'solve_budget_fraction': 0.99},
                      env={'RWBIKE_CACHE_DIR': str(tmp_path / 'cache')})
     plant = Plant(ros_node)
     plant.wait_connected(plant.truth)

@@ -228,11 +228,11 @@ class LockstepRun:
 
     def __init__(self, tmp_path, probe, processes, obs, strategy, sensing, tilt_deg,
                  duration_s, *, record=None, record_options=(), controller_params=None,
-                 plant_params=None):
+                 plant_params=None, filter_params=None):
         self.probe, self.processes, self.obs = probe, processes, obs
         self.loop = prepare_loop('lockstep', sensing, strategy, tilt_deg, duration_s,
                                  log_dir=tmp_path, controller_params=controller_params,
-                                 plant_params=plant_params)
+                                 plant_params=plant_params, filter_params=filter_params)
         self.duration_s = duration_s
         self.bag_dir = tmp_path / 'run'
         self.mcap_file = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
@@ -518,16 +518,22 @@ def _bad_wheel(stamp_ns: int, kind: int) -> JointState:
     return msg
 
 
+#: Least wall time between two bad messages on a topic (s): a 100-deep input queue would need
+#: its node stalled for a whole second to overflow.
+BAD_INPUT_SPACING_S = 0.01
+
+
 @pytest.mark.parametrize('strategy', ['lqr', 'nmpc'])
 def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, ros_node,
                                                            strategy):
     obs = Observer(ros_node)
-    duration = 3.0
+    duration = 4.0
     topics = ANALYSIS_TOPICS + (contract.IMU_RAW_TOPIC, contract.IMU_TOPIC,
                                 contract.WHEEL_TOPIC)
     run = LockstepRun(tmp_path, ros_node, processes, obs, strategy, 'imu', 2.0, duration,
                       record=topics, controller_params={'diagnostics_period_s': 0.2,
-                                                        'lockstep_wait_timeout_s': 5.0})
+                                                        'lockstep_wait_timeout_s': 5.0},
+                      filter_params={'diagnostics_period_s': 0.2})
     node = ros_node.node
     bad = {}   # topic -> (publisher, builder); only once the run is going (see below)
     sent = {t: 0 for t in (contract.IMU_RAW_TOPIC, contract.IMU_TOPIC, contract.WHEEL_TOPIC)}
@@ -538,8 +544,7 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
             return
         if not bad:   # not before t_0: a probe publisher must not stand in for the filter
             # As deep as the plant's writers: a sample a loaded reader missed at first is
-            # resent from the writer's history, which must still hold it (with depth 100 the
-            # filter once counted 365 of 368).
+            # resent from the writer's history, which must still hold it.
             qos = contract.stream_qos(1.0 / contract.CONTROL_PERIOD_S)
             bad[contract.IMU_RAW_TOPIC] = (node.create_publisher(
                 Imu, contract.IMU_RAW_TOPIC, qos), _bad_raw_imu)
@@ -547,18 +552,30 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
                 Imu, contract.IMU_TOPIC, qos), _bad_imu)
             bad[contract.WHEEL_TOPIC] = (node.create_publisher(
                 JointState, contract.WHEEL_TOPIC, qos), _bad_wheel)
-        # Once the node and the recorder are matched (and a moment more: the matching is
-        # seen by both ends at slightly different times), publish one bad message each.
+        # Once the node and the recorder are matched, on the writers' side and on the
+        # nodes' own (a reader drops what a writer sends before it has matched that writer:
+        # under load the filter's side once came 60 periods late, and it counted 385 of
+        # 445), and a moment more for the recorder, publish one bad message each.
         if not all(pub.get_subscription_count() >= 2 for pub, _ in bad.values()):
+            return
+        ctrl, filt = obs.last(), obs.last('filter')
+        if not (int(filt.get(contract.diag_key_publishers(contract.IMU_RAW_TOPIC), 0)) >= 2
+                and all(int(ctrl.get(contract.diag_key_publishers(t), 0)) >= 2
+                        for t in (contract.IMU_TOPIC, contract.WHEEL_TOPIC))):
             return
         matched.setdefault('since', time.monotonic())
         if time.monotonic() - matched['since'] < 0.5:
             return
         # One of each per period of the run (as often as real samples come; more, at the
-        # rate the test spins, floods a loaded machine until the run crawls).
-        if matched.get('at_ns') == obs.t_ns():
+        # rate the test spins, floods a loaded machine until the run crawls), and at most one
+        # per BAD_INPUT_SPACING_S of wall time: a test that lagged the run catches up on its
+        # backlog of samples in a burst, and 250 bad messages in 0.3 s overflowed the
+        # controller's 100-deep input queue (it counted 362 of 463).
+        now = time.monotonic()
+        if (matched.get('at_ns') == obs.t_ns()
+                or now - matched.get('sent_at', -math.inf) < BAD_INPUT_SPACING_S):
             return
-        matched['at_ns'] = obs.t_ns()
+        matched['at_ns'], matched['sent_at'] = obs.t_ns(), now
         for topic, (pub, build) in bad.items():
             pub.publish(build(obs.t_ns(), sent[topic] % 3))   # a plausible stamp
             sent[topic] += 1

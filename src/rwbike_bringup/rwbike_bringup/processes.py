@@ -12,9 +12,10 @@ Each process gets a session of its own (a Ctrl-C in the terminal reaches only th
 that started it, which then stops its processes in order: a recorder must close its bag),
 its output in ``<log_dir>/<name>.log``, and is stopped by pid: SIGINT, then, if it has not
 ended after a timeout, SIGABRT (Python's faulthandler, on in every process, writes each
-thread's stack to the log: where it hung) and SIGKILL to its process group. :meth:`ProcessGroup.pause` and
-:meth:`ProcessGroup.resume` freeze and continue one (SIGSTOP/SIGCONT): the staged start of
-a lockstep run holds the plant that way (``docs/architecture.md``, Starting the processes).
+thread's stack to the log: where it hung) and SIGKILL to its process group.
+:meth:`ProcessGroup.pause` and :meth:`ProcessGroup.resume` freeze and continue one
+(SIGSTOP/SIGCONT): the staged start of a lockstep run holds the plant that way
+(``docs/architecture.md``, Starting the processes).
 """
 
 from __future__ import annotations
