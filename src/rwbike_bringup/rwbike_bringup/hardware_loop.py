@@ -6,11 +6,12 @@ frames, the clock mapping, the duty) *and* by the timing of the moment (the host
 the scheduler), which makes the two noisy to compare. This module takes the timing out:
 the same cores the processes run — :class:`rwbike_plant.fake_mcu_core.FakeMcu` (the
 simulated plant's physics and sensors), :class:`rwbike_plant.driver_core.DriverCore`, the
-complementary filter (:class:`rwbike_imu.complementary.ComplementaryFilter`, default
-settings: 1 s start-up calibration) and a strategy — are driven by one virtual clock, so a
-run is deterministic. ``link=True`` passes every byte through the protocol (with a
-transport delay each way); ``link=False`` hands the same samples to the filter in SI units
-at their true instants and the voltage straight to the motor, as the simulated plant does.
+filter node's default estimator with its default settings
+(:data:`rwbike_imu.filter_params.DEFAULT_ESTIMATOR`, the Kalman filter; ``estimator=`` picks
+another) and a strategy — are driven by one virtual clock, so a run is deterministic.
+``link=True`` passes every byte through the protocol (with a transport delay each way);
+``link=False`` hands the same samples to the filter in SI units at their true instants and
+the voltage straight to the motor, as the simulated plant does.
 
 Both start alike: the bike is held at its initial tilt (samples of a bike at rest) until
 the filter has calibrated; the controller is "ready" from the first tick after that
@@ -32,7 +33,8 @@ import numpy as np
 
 from rwbike_control import criteria
 from rwbike_control.strategies import STRATEGIES, StrategyConfig, make_strategy
-from rwbike_imu.complementary import ComplementaryFilter, FilterConfig
+from rwbike_imu.estimators import make_estimator
+from rwbike_imu.filter_params import DEFAULT_ESTIMATOR
 from rwbike_msgs_py.timing import CONTROL_PERIOD_S
 from rwbike_plant import model, protocol, sensors
 from rwbike_plant.driver_core import DriverConfig, DriverCore, ImuReading
@@ -65,7 +67,8 @@ class LoopRun:
 
 
 def run(strategy: str, tilt_deg: float, duration_s: float = 3.0, *, link: bool = True,
-        delay_s: float = 0.0005, seed: int = 0) -> LoopRun:
+        delay_s: float = 0.0005, seed: int = 0, estimator: str = DEFAULT_ESTIMATOR
+        ) -> LoopRun:
     """One closed-loop run in virtual time (see the module docstring).
 
     Parameters
@@ -81,12 +84,14 @@ def run(strategy: str, tilt_deg: float, duration_s: float = 3.0, *, link: bool =
         Transport delay of the link, each way (s).
     seed : int
         Seed of the sensor noise (the same in both paths).
+    estimator : {'kalman', 'complementary'}
+        The tilt estimator, with the filter node's default settings.
 
     Raises
     ------
     ValueError
-        For an unknown strategy or a bad number; RuntimeError if the filter never
-        calibrates (the bike is never let go).
+        For an unknown strategy or estimator or a bad number; RuntimeError if the filter
+        never calibrates (the bike is never let go).
     """
     params = model.preset('paper')
     imu = sensors.ImuModel(0.25, params.gravity_m_s2, sensors.DEFAULT_GYRO_BIAS_RAD_S,
@@ -98,7 +103,7 @@ def run(strategy: str, tilt_deg: float, duration_s: float = 3.0, *, link: bool =
     mcu = FakeMcu(params, [math.radians(tilt_deg), 0.0, 0.0, 0.0], 0, imu=imu,
                   encoder=encoder, sample_log=None if link else direct.append)
     driver = DriverCore(DriverConfig()) if link else None
-    filt = ComplementaryFilter(FilterConfig())
+    filt = make_estimator(estimator)
     control = make_strategy(strategy, StrategyConfig())
     delay_ns = int(round(delay_s * 1e9))
     state = {'estimate': None, 'wheel': None, 'ready': False, 'started': False}
