@@ -553,9 +553,8 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
             bad[contract.WHEEL_TOPIC] = (node.create_publisher(
                 JointState, contract.WHEEL_TOPIC, qos), _bad_wheel)
         # Once the node and the recorder are matched, on the writers' side and on the
-        # nodes' own (a reader drops what a writer sends before it has matched that writer:
-        # under load the filter's side once came 60 periods late, and it counted 385 of
-        # 445), and a moment more for the recorder, publish one bad message each.
+        # nodes' own (a reader drops what a writer sends before it has matched that
+        # writer), and a moment more for the recorder, publish one bad message each.
         if not all(pub.get_subscription_count() >= 2 for pub, _ in bad.values()):
             return
         ctrl, filt = obs.last(), obs.last('filter')
@@ -884,11 +883,12 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
     scanned = {'size': 0}
 
     def kill_recorder():
-        # Killed once two chunks holding 100 state/true samples are on disk, and the test has
-        # seen 0.5 s of the run after the release: conditions on the file and the run, however
-        # fast the run goes (the file is read again only when it grew). The held samples
-        # alone can fill two chunks on a loaded machine: killed then, the bag had no sample
-        # after the release to analyse.
+        # Killed once two chunks are on disk holding the state/true samples up to 0.5 s after
+        # the release (the recorder has them from the first, with no gap: that is asserted
+        # below), so the bag has some of the free run to analyse: conditions on the file,
+        # however fast the run goes (it is read again only when it grew). The test's own
+        # view is not enough: under load the recorder lagged it, and the bag killed at 0.5 s
+        # past the release (as the test saw it) held only the held samples.
         if (killed or not obs.truth or obs.t_ns() < RELEASE_NS + 500_000_000
                 or not mcap_file.exists()):
             return
@@ -898,7 +898,7 @@ def test_recorder_killed_mid_run_loses_at_most_the_last_chunk(tmp_path, processe
         scanned['size'] = size
         on_disk = scan_mcap(mcap_file)
         if on_disk.chunks < 2 or on_disk.topic_counts().get(_abs(contract.TRUE_STATE_TOPIC),
-                                                             0) < 100:
+                                                             0) <= HELD_PERIODS + 50:
             return
         os.kill(run.recorder.pid, signal.SIGKILL)
         killed['flushed'] = sum(on_disk.topic_counts().values())

@@ -350,8 +350,9 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
                     params={'use_sim_time': True, 'estimator': estimator})
     plant = processes.start('rwbike_plant', 'sim', params={
         'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
-    ros_node.spin_until(lambda: plant.poll() is not None, timeout=90,
-                        what='the lockstep run to end')
+    # (The plant's log says what it still waits for, every 10 s.)
+    assert ros_node.wait(lambda: plant.poll() is not None, timeout=90), \
+        f'the lockstep run did not end within 90 s\n{processes.log_tails()}'
     assert plant.returncode == 0, processes.log_tails()
 
     release = 150                     # the default minimum hold, 1.5 s

@@ -66,6 +66,8 @@ CLOCK_REPUBLISH_S = 0.05
 #: the other nodes (filter -> controller) may take a few hundred ms more to match under
 #: load (a t_0 sample lost there stalls the controller's first tick).
 SETTLE_S = 1.0
+#: Lockstep: how often (wall clock, s) the plant logs what it is still waiting for.
+WAITING_LOG_S = 10.0
 #: At the end of a run, wait at most this long (wall) for subscribers to acknowledge: an
 #: observer still working through a lockstep run's backlog gets its last samples (it returns
 #: at once when every subscriber has them; only a reader that stopped costs the whole wait).
@@ -147,6 +149,8 @@ class PlantNode(Node):
         self._period_check = PeriodCheck(self, self._voltage_sub.topic_name,
                                          p[contract.CONTROL_PERIOD_PARAM])
         self._refusal = ''   # why the lockstep run does not start ('' if it may)
+        self._missing: list[str] = []   # what it waits for on the graph (lockstep)
+        self._waiting_logged = time.monotonic()   # (logged every WAITING_LOG_S)
         self.create_subscription(WrenchStamped, contract.DISTURBANCE_TOPIC, self._on_push,
                                  contract.STREAM_QOS)
         self.create_subscription(Bool, contract.CONTROLLER_READY_TOPIC, self._on_ready,
@@ -237,18 +241,33 @@ class PlantNode(Node):
 
     # --- lockstep ---------------------------------------------------------------------------
 
-    def _controller_present(self) -> bool:
-        if self._voltage_sub.get_publisher_count() < 1:
-            return False
-        ideal = self._truth_pub.get_subscription_count() >= 1
+    def _start_missing(self) -> list[str]:
+        """What the lockstep run still waits for on the graph (empty: the controller is
+        there), as the diagnostics say it."""
+        missing = [] if self._voltage_sub.get_publisher_count() >= 1 else [
+            f'no publisher of {contract.VOLTAGE_TOPIC}']
+        ideal = [] if self._truth_pub.get_subscription_count() >= 1 else [
+            f'no subscriber of {contract.TRUE_STATE_TOPIC}']
         # imu sensing: the filter takes imu/data_raw, the controller wheel/joint_states, and
         # the filter -> controller link (imu/data) must be on the graph too, else the
         # filtered t_0 sample could be lost.
-        imu = (self._imu_pub.get_subscription_count() >= 1
-               and self._wheel_pub.get_subscription_count() >= 1
-               and self.count_publishers(contract.IMU_TOPIC) >= 1
-               and self.count_subscribers(contract.IMU_TOPIC) >= 1)
-        return {'ideal': ideal, 'imu': imu, 'auto': ideal or imu}[self._wait_for]
+        imu = [what for what, there in (
+            (f'no subscriber of {contract.IMU_RAW_TOPIC}',
+             self._imu_pub.get_subscription_count() >= 1),
+            (f'no subscriber of {contract.WHEEL_TOPIC}',
+             self._wheel_pub.get_subscription_count() >= 1),
+            (f'no publisher of {contract.IMU_TOPIC}',
+             self.count_publishers(contract.IMU_TOPIC) >= 1),
+            (f'no subscriber of {contract.IMU_TOPIC}',
+             self.count_subscribers(contract.IMU_TOPIC) >= 1)) if not there]
+        if self._wait_for == 'auto':
+            return missing + ([f'neither ideal sensing ({", ".join(ideal)}) nor imu sensing '
+                               f'({", ".join(imu)})'] if ideal and imu else [])
+        return missing + (ideal if self._wait_for == 'ideal' else imu)
+
+    def _controller_present(self) -> bool:
+        self._missing = self._start_missing()
+        return not self._missing
 
     def _controller_settled(self, now: float) -> bool:
         """Whether the controller has been on the graph for ``SETTLE_S`` (wall clock) and
@@ -270,6 +289,9 @@ class PlantNode(Node):
     def _on_lockstep_timer(self) -> None:
         now = time.monotonic()
         if self.phase == 'waiting for controller':
+            if self._missing and now - self._waiting_logged >= WAITING_LOG_S:
+                self._waiting_logged = now
+                self.get_logger().info(f'waiting for the controller: {", ".join(self._missing)}')
             if self._controller_settled(now):
                 self.phase = self._running
                 self._publish(self.lockstep.start())
@@ -432,6 +454,8 @@ class PlantNode(Node):
         status = self.realtime.watchdog_status() if self.realtime is not None else None
         watchdog = self.realtime is not None and self.realtime.watchdog_active
         level, message = 'OK', self.phase
+        if self.phase == 'waiting for controller' and self._missing:
+            message = f'{self.phase}: {", ".join(self._missing)} yet'
         if self.phase == 'waiting for controller' and self._refusal:
             level, message = 'ERROR', f'not starting the run: {self._refusal}'
         if self.mode == 'lockstep' and self.phase == 'running':
