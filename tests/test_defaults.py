@@ -165,7 +165,10 @@ def stop_cleanly(processes, nodes: dict, order: str) -> None:
 def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, sensing, order):
     """Upright within 0.5° at the end of 20 s. A run that fell while the host stalled the
     loop (:func:`stall`) is made again with new processes, up to ``ATTEMPTS`` times; a fall
-    without a stall fails at once."""
+    without a stall fails at once. When every attempt fell on a stalled host (two suites on
+    two cores, each running this realtime test at the same moment: the controller saw its
+    input stale several times a second), the test is skipped with that evidence, as
+    test_hardware_stack does: such a run says nothing about the defaults."""
     stalls = []
     for _ in range(ATTEMPTS):
         nodes, watch, end, after = attempt(processes, ros_node, sensing, order)
@@ -176,6 +179,9 @@ def test_the_nodes_defaults_balance_the_bike_in_any_order(processes, ros_node, s
         stalls.append(why)
         stop_cleanly(processes, nodes, order)
         watch.close()
+    if len(stalls) == ATTEMPTS:
+        pytest.skip(f'every one of {ATTEMPTS} attempts fell while the host stalled the loop: '
+                    f'{stalls}')
     assert upright, (
         f'|tilt| up to {np.abs(end).max():.3f}° at the end of {BALANCE_S:g} s (max '
         f'{np.abs(after).max():.2f}° after the release); earlier attempts that fell on a '
