@@ -27,6 +27,11 @@ from rwbike_msgs_py import shutdown
 
 #: Exit status of a node refused at start-up (as argparse's usage errors).
 REFUSED_STATUS = 2
+#: Put before the command line's own ``--ros-args`` (which can override it): the nodes
+#: start without rclpy's ``~/get_type_description`` service. Destroying that service at
+#: exit once hung a controller in ``Node.destroy_node`` (rclpy 7.1, Fast DDS) until it was
+#: killed; every message type here is a standard interface, known to any ROS 2 install.
+DEFAULT_ROS_ARGS = ('--ros-args', '-p', 'start_type_description_service:=false', '--')
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
@@ -57,8 +62,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
     name = prog or os.path.basename(sys.argv[0]) or 'node'
     node = executor = None
     try:
+        argv = list(sys.argv if args is None else args)
         try:
-            shutdown.init(args)
+            shutdown.init(argv[:1] + list(DEFAULT_ROS_ARGS) + argv[1:])
         except _rclpy.RCLError as err:  # --ros-args that rcl cannot parse
             return _refuse(name, err)
         executor = SingleThreadedExecutor()
