@@ -50,7 +50,8 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         refused start-up input: its message is printed on one line, no traceback.
     args : list of str, optional
         Command line for ``rclpy.init`` (``--ros-args ...``); ``sys.argv`` by default.
-        Arguments rcl cannot parse are refused the same way.
+        :data:`DEFAULT_ROS_ARGS` go in before it (after the program name), so that it can
+        override them. Arguments rcl cannot parse are refused the same way.
     prog : str, optional
         Name in the refusal message; the executable's file name by default.
 
