@@ -3,10 +3,8 @@ the driver's topics."""
 
 from __future__ import annotations
 
-import csv
 import math
 import time
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Imu, JointState
@@ -17,33 +15,6 @@ from rwbike_msgs_py import contract, convert
 #: How long the tests wait (wall clock) for things that normally take a second or two.
 WAIT_S = 30.0
 DRIVER_STATUS = 'driver: hardware link'
-
-
-def read_csv(path: Path) -> list[dict]:
-    """The complete rows of a CSV the fake MCU writes (a line being written is left out)."""
-    if not path.exists():
-        return []
-    text = path.read_text()
-    if not text.endswith('\n'):
-        text = text[:text.rfind('\n') + 1]
-    return list(csv.DictReader(text.splitlines()))
-
-
-def released_rows(path: Path) -> list[dict]:
-    """The truth rows after the bike was let go."""
-    return [r for r in read_csv(path) if r['held'] == '0']
-
-
-def run_time_s(path: Path) -> float:
-    """Seconds of the fake's run since the release (0 while held)."""
-    rows = released_rows(path)
-    return float(rows[-1]['time_s']) - float(rows[0]['time_s']) if rows else 0.0
-
-
-def command_gaps_s(rows: list[dict]) -> list[float]:
-    """The time between successive motor commands the MCU got (s, its clock)."""
-    times = sorted({float(r['last_command_s']) for r in rows if r['last_command_s']})
-    return [b - a for a, b in zip(times, times[1:])]
 
 
 class Watcher:

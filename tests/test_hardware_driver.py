@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import serial
 from diagnostic_msgs.msg import DiagnosticStatus
-from hardware_support import WAIT_S, Watcher, read_csv, released_rows
+from hardware_support import WAIT_S, Watcher
 from std_msgs.msg import Float64
 from test_system import set_parameter
 
@@ -27,6 +27,7 @@ from rwbike_msgs_py import contract, convert
 from rwbike_plant import protocol
 from rwbike_plant import protocol_units as units
 from rwbike_plant.driver_core import map_axes
+from rwbike_plant.fake_mcu import read_truth_csv, released_rows
 
 pytestmark = pytest.mark.system
 
@@ -283,7 +284,7 @@ def test_driver_and_fake_end_cleanly(processes, watcher, tmp_path, sig):
     for proc in (driver, fake):
         assert 'Traceback' not in processes.log_text(proc)
     assert 'fake_mcu: stopped' in processes.log_text(fake)
-    assert read_csv(tmp_path / 'none.csv') == []
+    assert read_truth_csv(tmp_path / 'none.csv') == []
 
 
 def test_a_drifting_wrapping_mcu_clock_is_tracked(processes, watcher, tmp_path):

@@ -37,19 +37,13 @@ import time
 
 import numpy as np
 import pytest
-from hardware_support import (
-    WAIT_S,
-    Watcher,
-    command_gaps_s,
-    released_rows,
-    run_time_s,
-    tilt_deg,
-)
+from hardware_support import WAIT_S, Watcher, tilt_deg
 from std_srvs.srv import Trigger
 
 from rwbike_control import criteria
 from rwbike_control.strategies import STRATEGIES
 from rwbike_msgs_py import contract, convert
+from rwbike_plant.fake_mcu import command_gaps_s, released_rows, run_time_s
 
 pytestmark = pytest.mark.system
 

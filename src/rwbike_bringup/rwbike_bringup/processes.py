@@ -46,6 +46,18 @@ BASE_ENV = {'PYTHONUNBUFFERED': '1', 'RCUTILS_COLORIZED_OUTPUT': '0',
             'PYTHONFAULTHANDLER': '1'}
 
 
+def isolate_dds(default_domain_id: int | None = None) -> str | None:
+    """Keep this process's and its children's DDS on this host: ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+    is LOCALHOST unless set, and ``ROS_DOMAIN_ID`` is ``default_domain_id`` unless set
+    (unchanged when None). Call it before a probe is made (its context takes the domain
+    then); the domain id in use, None for ROS's default.
+    """
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if default_domain_id is not None:
+        os.environ.setdefault('ROS_DOMAIN_ID', str(default_domain_id))
+    return os.environ.get('ROS_DOMAIN_ID')
+
+
 def config_dir() -> Path:
     """``share/rwbike_bringup/config`` of the installed package (the default params files)."""
     return Path(get_package_share_directory('rwbike_bringup')) / 'config'

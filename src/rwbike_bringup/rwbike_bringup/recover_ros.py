@@ -22,7 +22,6 @@ the ``ros_loop`` entry of ``rwbike recoverable --ros-loop`` (docs/recoverability
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from rwbike_bringup.loop import prepare_loop
 from rwbike_bringup.probe import Probe, deep
+from rwbike_bringup.processes import isolate_dds
 from rwbike_control.recovery.bisection import Bracket, bisect_near
 from rwbike_control.recovery.closed import RecoveryCriterion
 from rwbike_msgs_py import contract, convert
@@ -248,7 +248,7 @@ def ros_limit(strategy: str, sensing: str, centre_deg: float, ceiling_deg: float
     RosLoopError
         When a tilt gives no clean run in :data:`ATTEMPTS` attempts, or a run fails.
     """
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    isolate_dds()
     probe = Probe('recoverable_probe')
     runs: list = []
 

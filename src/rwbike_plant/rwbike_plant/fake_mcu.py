@@ -47,6 +47,36 @@ MAX_WAIT_S = 0.05
 FLUSH_PERIOD_S = 0.2
 
 
+def read_truth_csv(path: str | os.PathLike) -> list[dict]:
+    """The complete rows of a ``--log-csv`` file, as strings by column name (a line being
+    written is left out; ``[]`` when the file does not exist yet)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    text = path.read_text()
+    if not text.endswith('\n'):
+        text = text[:text.rfind('\n') + 1]
+    return list(csv.DictReader(text.splitlines()))
+
+
+def released_rows(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``--log-csv`` file after the bike was let go (``held`` 0)."""
+    return [r for r in read_truth_csv(path) if r['held'] == '0']
+
+
+def run_time_s(path: str | os.PathLike) -> float:
+    """Seconds of the run since the release, by the file's ``time_s`` (0 while held)."""
+    rows = released_rows(path)
+    return float(rows[-1]['time_s']) - float(rows[0]['time_s']) if rows else 0.0
+
+
+def command_gaps_s(rows: list[dict]) -> list[float]:
+    """The time between successive motor commands the MCU got (s, its clock), from
+    ``--log-csv`` rows."""
+    times = sorted({float(r['last_command_s']) for r in rows if r['last_command_s']})
+    return [b - a for a, b in zip(times, times[1:])]
+
+
 def _number(lo: float | None = None, hi: float | None = None, low_open: bool = False):
     def parse(text: str) -> float:
         try:

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from rwbike_bringup.output import format_table
+from rwbike_bringup.processes import isolate_dds
 
 #: ROS domain of the bench's processes when ``ROS_DOMAIN_ID`` is not set.
 DEFAULT_DOMAIN_ID = 91
@@ -33,9 +33,7 @@ def ensure_isolation() -> str:
     this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless set otherwise. Must run
     before a probe is made (its context takes the domain then).
     """
-    os.environ.setdefault('ROS_DOMAIN_ID', str(DEFAULT_DOMAIN_ID))
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return os.environ['ROS_DOMAIN_ID']
+    return isolate_dds(DEFAULT_DOMAIN_ID)
 
 
 @dataclass
