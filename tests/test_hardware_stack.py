@@ -9,8 +9,10 @@ resumes, no node restarted. What is judged, on the fake MCU's record of the true
 and settles; when the MCU dies the controller's command is 0 V within 250 ms, read from
 message stamps (the stale tick's report against the last sample). How close the criteria
 come to the simulated plant's is judged where it is deterministic, in virtual time
-(test_fake_mcu_core.py, rwbike_bringup.hardware_loop): a realtime comparison on a loaded
-2-core machine would fail by chance.
+(test_fake_mcu_core.py, rwbike_bringup.hardware_loop): in real time the host's load moves
+the figures, so the realtime comparison (rwbike_bringup.hardware_realtime, many runs of
+both stacks) is measured and documented in docs/hardware.md; the last tests here check
+that it measures what it says, not its figures.
 
 The outcome is judged first. A run that balanced is evidence whatever the host did. A
 run that did not balance fails the test, unless the host stalled the loop: a gap of more
@@ -40,6 +42,7 @@ import pytest
 from hardware_support import WAIT_S, Watcher, tilt_deg
 from std_srvs.srv import Trigger
 
+from rwbike_bringup import hardware_realtime
 from rwbike_control import criteria
 from rwbike_control.strategies import STRATEGIES
 from rwbike_msgs_py import contract, convert
@@ -256,3 +259,21 @@ def test_the_stack_balances_and_comes_back_after_the_mcu_dies(processes, ros_nod
         assert 'Traceback' not in processes.log_text(proc)
     if not_judged:
         pytest.skip('; '.join(not_judged))
+
+
+def test_the_realtime_comparison_measures_both_stacks_from_their_release(tmp_path):
+    """``python -m rwbike_bringup.hardware_realtime`` (docs/hardware.md, In real time): one
+    run of each stack, each judged from the instant the bike was let go (the held tilt is
+    the window's first sample), criteria of both in the table. The figures themselves are
+    the host's as much as the loop's, so they are documented, not asserted."""
+    runs = hardware_realtime.compare(['lqr'], [3.0], runs=1, log_dir=str(tmp_path))
+    assert sorted(r.stack for r in runs) == sorted(hardware_realtime.STACKS)
+    for r in runs:
+        assert r.peak_tilt_deg == pytest.approx(3.0, abs=0.05), r
+        assert set(r.criteria) == set(hardware_realtime.CRITERIA)
+        assert 0 < r.criteria['mae_rad'] < np.radians(3.0), r
+        assert (tmp_path / f'lqr-3-0-{"run_link" if r.stack == "link" else "run_simulated"}'
+                / 'truth.csv').is_file()
+    rows = hardware_realtime.summary(runs)
+    assert [row['criterion'] for row in rows] == list(hardware_realtime.CRITERIA)
+
