@@ -392,7 +392,7 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
     # answered (after lockstep_wait_timeout_s of wall time, from what the controller has), and
     # "within one period plus the stale timeout" is judged on sim time.
     obs = Observer(ros_node, imu=True)
-    duration = 6.0
+    duration = 10.0
     # The recorder takes imu/data too: its publisher vanishes and comes back.
     run = LockstepRun(tmp_path, ros_node, processes, obs, 'lqr', 'imu', 1.0, duration,
                       record=ANALYSIS_TOPICS + (contract.IMU_TOPIC,),
@@ -408,19 +408,33 @@ def test_filter_killed_gives_zero_volts_within_a_period_plus_the_stale_timeout(
         def fault():
             return [k for k, v in obs.changes() if v['supervisor_state'] == 'FAULT']
         ros_node.spin_until(fault, timeout=WAIT_S, what='the stale fault')
-        # Simulated time stands still until the recorder hears the restarted filter: each
-        # pair of processes discovers each other on its own (milliseconds to seconds here),
-        # and a recorder that found the new filter only after the run had ended would not
-        # have its samples. Its /diagnostics (a wall-clock timer, sent without input) in the
-        # bag say the recorder and the filter have matched.
-        run.loop.pause('plant')
-        restarted_ns = time.time_ns()
         # Restarted under a balancing bike, the filter must be valid at once: the controller
         # does not act on a filter still learning its bias (docs/nodes.md). So, as a user
-        # would, the complementary filter without its calibration.
+        # would, the complementary filter without its calibration. The plant runs on
+        # meanwhile, slowly (each tick waits lockstep_wait_timeout_s for the filter): a
+        # process frozen while a new one discovers it can stay deaf to it (seen once: the
+        # plant, frozen while this filter started, never matched it, and the run stood still
+        # in FAULT for 60 s). Once the filter reports (its /diagnostics, a wall-clock timer)
+        # that it has the plant's samples, the plant is frozen until the recorder hears the
+        # filter too: each pair of processes discovers each other on its own (milliseconds
+        # to seconds here), and a recorder that found the new filter only after the run had
+        # ended would not have its samples.
+        restarted_ns = time.time_ns()
+        filter_reports = ros_node.collect(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
+                                          contract.DIAGNOSTICS_QOS)
         processes.start_command('imu_filter_restarted', run.loop.commands['imu_filter']
                                 + ['-p', 'estimator:=complementary',
-                                   '-p', 'calibration_duration_s:=0.0'])
+                                   '-p', 'calibration_duration_s:=0.0',
+                                   '-p', 'diagnostics_period_s:=0.1'])
+        raw_publishers = contract.diag_key_publishers(contract.IMU_RAW_TOPIC)
+
+        def filter_has_the_plant():
+            return any('complementary filter' in status.name
+                       and int(convert.diagnostic_values(status).get(raw_publishers, 0)) >= 1
+                       for msg in filter_reports for status in msg.status)
+        ros_node.spin_until(filter_has_the_plant, timeout=2 * WAIT_S,
+                            what='the restarted filter matched with the plant')
+        run.loop.pause('plant')
         size = [0]
 
         def restarted_in_bag():   # (the file is read again only when it grew)
