@@ -9,6 +9,7 @@ and the real recorder seen by a probe on the ROS graph. Every wait is for a cond
 from __future__ import annotations
 
 import math
+import shutil
 import signal
 import sys
 import time
@@ -152,6 +153,18 @@ def test_a_process_that_ignores_sigint_is_killed_and_leaves_its_stack(tmp_path):
     assert 'File "<string>", line 6 in <module>' in log, log   # its time.sleep
 
 
+@pytest.mark.skipif(shutil.which('gdb') is None, reason='gdb is not on this machine')
+def test_with_gdb_a_hung_process_leaves_its_native_stacks_too(tmp_path):
+    with ProcessGroup(tmp_path) as group:
+        proc = group.start_command('stubborn', _python(STUBBORN))
+        _until(lambda: _said(group, proc, 'running'), 'the program to run')
+        assert group.stop(proc, timeout_s=0.5) == -signal.SIGABRT
+    log = (tmp_path / 'stubborn.log').read_text()
+    native = log[log.index(f'--- native stacks of pid {proc.pid} (gdb) ---'):]
+    assert 'nanosleep' in native, native                  # time.sleep, in the C library
+    assert native.index('--- end of native stacks ---') < native.index('Fatal Python error')
+
+
 def test_a_process_that_ignores_sigabrt_too_is_killed(tmp_path):
     code = STUBBORN.replace('import signal, time\n',
                             'import signal, time\nsignal.signal(signal.SIGABRT, signal.SIG_IGN)\n')
@@ -182,6 +195,17 @@ def test_stop_all_stops_the_last_ones_after_the_others(tmp_path):
             _until(lambda p=proc: _said(group, p, 'running'), 'the programs to run')
         assert group.stop_all(last=['last']) == {'last': 0, 'first': 0}
         assert _said(group, 'last', 'sigint after')
+
+
+def test_stop_all_stops_one_at_a_time_the_last_started_first(tmp_path):
+    mark = tmp_path / 'second-ended'
+    with ProcessGroup(tmp_path) as group:
+        first = group.start_command('first', _python(POLITE, str(mark)))
+        second = group.start_command('second', _python(MARKS_ITS_END, str(mark)))
+        for proc in (first, second):
+            _until(lambda p=proc: _said(group, p, 'running'), 'the programs to run')
+        assert group.stop_all() == {'first': 0, 'second': 0}
+        assert _said(group, 'first', 'sigint after')   # signalled once the second had ended
 
 
 def test_names_are_unique_in_a_group(tmp_path):

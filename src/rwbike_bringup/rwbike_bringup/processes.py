@@ -12,7 +12,9 @@ Each process gets a session of its own (a Ctrl-C in the terminal reaches only th
 that started it, which then stops its processes in order: a recorder must close its bag),
 its output in ``<log_dir>/<name>.log``, and is stopped by pid: SIGINT, then, if it has not
 ended after a timeout, SIGABRT (Python's faulthandler, on in every process, writes each
-thread's stack to the log: where it hung) and SIGKILL to its process group.
+thread's stack to the log: where it hung; before that, with ``gdb`` on the machine, the
+native stacks go to the log too) and SIGKILL to its process group. :meth:`ProcessGroup.stop_all`
+stops them one at a time.
 :meth:`ProcessGroup.pause` and :meth:`ProcessGroup.resume` freeze and continue one
 (SIGSTOP/SIGCONT): the staged start of a lockstep run holds the plant that way
 (``docs/architecture.md``, Starting the processes).
@@ -23,9 +25,9 @@ from __future__ import annotations
 import math
 import os
 import shlex
+import shutil
 import signal
 import subprocess
-import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -39,6 +41,8 @@ STOP_TIMEOUT_S = 10.0
 KILL_WAIT_S = 5.0
 #: How long a process that did not end gets to write its stacks after SIGABRT (s).
 ABORT_WAIT_S = 2.0
+#: How long gdb may take to write the native stacks of a process that did not end (s).
+GDB_WAIT_S = 30.0
 #: Environment of every process: unbuffered Python output, rcutils logs without colours,
 #: faulthandler on (a crash, or the SIGABRT of a process that would not stop, leaves the
 #: stack of every thread in the log).
@@ -245,10 +249,10 @@ class ProcessGroup:
         else:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             self.logs[name] = self.log_dir / f'{name}.log'
-            with open(self.logs[name], 'wb') as out:
-                if self.echo_commands:
-                    out.write(('$ ' + shell_line(argv) + '\n').encode())
-                    out.flush()
+            header = ('$ ' + shell_line(argv) + '\n') if self.echo_commands else ''
+            self.logs[name].write_text(header)
+            # Appending: what this starter adds to the log later (native stacks) stays.
+            with open(self.logs[name], 'ab') as out:
                 proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, **options)
         self.processes[name] = proc
         self.commands[name] = argv
@@ -338,20 +342,18 @@ class ProcessGroup:
             pass
         self.paused.discard(name)
 
-    def _reap(self, names: Sequence[str], timeout_s: float) -> None:
-        """Wait for the processes until a common deadline; SIGKILL the rest (their group)."""
-        end = time.monotonic() + timeout_s
-        for name in names:
-            proc = self.processes[name]
+    def _reap(self, name: str, timeout_s: float) -> None:
+        """Wait ``timeout_s`` for a process to end; SIGABRT it, then SIGKILL its group."""
+        proc = self.processes[name]
+        try:
+            proc.wait(timeout=max(0.05, timeout_s))
+        except subprocess.TimeoutExpired:
+            _abort(proc, self.logs.get(name))
+            _kill_group(proc)
             try:
-                proc.wait(timeout=max(0.05, end - time.monotonic()))
+                proc.wait(timeout=KILL_WAIT_S)
             except subprocess.TimeoutExpired:
-                _abort(proc)
-                _kill_group(proc)
-                try:
-                    proc.wait(timeout=KILL_WAIT_S)
-                except subprocess.TimeoutExpired:
-                    pass
+                pass
 
     def stop(self, which: Which, sig: int = signal.SIGINT,
              timeout_s: float = STOP_TIMEOUT_S) -> int | None:
@@ -359,22 +361,25 @@ class ProcessGroup:
         code (None if even SIGKILL did not end it)."""
         name = self.name_of(which)
         self._signal(name, sig)
-        self._reap([name], timeout_s)
+        self._reap(name, timeout_s)
         return self.processes[name].returncode
 
     def stop_all(self, last: Iterable[str] = (), timeout_s: float = STOP_TIMEOUT_S
                  ) -> dict[str, int | None]:
-        """Stop every process (SIGINT by pid, SIGKILL after ``timeout_s``), those named in
-        ``last`` (e.g. a recorder) once the others have ended; ``{name: exit code}``.
+        """Stop every process, one at a time, the last started first and those named in
+        ``last`` (e.g. a recorder) at the end; ``{name: exit code}``.
 
-        Then whatever a process left behind in its own process group is killed too.
+        Each gets SIGINT by pid and ``timeout_s`` to end (then SIGABRT and SIGKILL, as
+        :meth:`stop`) before the next one is signalled: when several nodes destroy their DDS
+        participants at the same moment, Fast DDS 2.14 can deadlock one of them
+        (``docs/nodes.md``, Stopping a node). Then whatever a process left behind in its own
+        process group is killed too.
         """
         last = [n for n in last if n in self.processes]
         first = [n for n in reversed(self.processes) if n not in last]
-        for batch in (first, last):
-            for name in batch:
-                self._signal(name, signal.SIGINT)
-            self._reap(batch, timeout_s)
+        for name in first + last:
+            self._signal(name, signal.SIGINT)
+            self._reap(name, timeout_s)
         for proc in self.processes.values():   # children a process left behind
             _kill_group(proc)
         return {name: proc.returncode for name, proc in self.processes.items()}
@@ -386,8 +391,23 @@ class ProcessGroup:
         self.stop_all()
 
 
-def _abort(proc: subprocess.Popen) -> None:
-    """SIGABRT a process that would not stop and give it a moment to print its stacks."""
+def _abort(proc: subprocess.Popen, log: Path | None = None) -> None:
+    """SIGABRT a process that would not stop and give it a moment to print its stacks.
+
+    With a log and ``gdb`` on this machine, the native stack of each of its threads goes to
+    the log first (where in the middleware it hangs, below Python's frames).
+    """
+    gdb = shutil.which('gdb')
+    if log is not None and gdb is not None and proc.poll() is None:
+        try:
+            stacks = subprocess.run([gdb, '-p', str(proc.pid), '-batch', '-nx',
+                                     '-ex', 'thread apply all bt'], capture_output=True,
+                                    text=True, timeout=GDB_WAIT_S, stdin=subprocess.DEVNULL)
+            with open(log, 'a') as out:
+                out.write(f'\n--- native stacks of pid {proc.pid} (gdb) ---\n{stacks.stdout}'
+                          f'{stacks.stderr}--- end of native stacks ---\n')
+        except (OSError, subprocess.SubprocessError):
+            pass
     try:
         os.kill(proc.pid, signal.SIGABRT)
         proc.wait(timeout=ABORT_WAIT_S)

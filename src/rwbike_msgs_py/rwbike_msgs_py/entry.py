@@ -28,9 +28,9 @@ from rwbike_msgs_py import shutdown
 #: Exit status of a node refused at start-up (as argparse's usage errors).
 REFUSED_STATUS = 2
 #: Put before the command line's own ``--ros-args`` (which can override it): the nodes
-#: start without rclpy's ``~/get_type_description`` service. Destroying that service at
-#: exit once hung a controller in ``Node.destroy_node`` (rclpy 7.1, Fast DDS) until it was
-#: killed; every message type here is a standard interface, known to any ROS 2 install.
+#: start without rclpy's ``~/get_type_description`` service (one destroy less at exit, where
+#: Fast DDS 2.14 can deadlock: ``docs/nodes.md``); every message type here is a standard
+#: interface, known to any ROS 2 install.
 DEFAULT_ROS_ARGS = ('--ros-args', '-p', 'start_type_description_service:=false', '--')
 
 
