@@ -93,3 +93,40 @@ def test_bad_arguments_are_refused_with_what_is_allowed(argv, message, capsys):
     err = capsys.readouterr().err
     assert 'Traceback' not in err
     assert re.search(message, err), err
+
+
+def test_paired_runs_show_a_constant_offset_that_the_seed_spread_hides():
+    """Seeds spread the settling time widely on both stacks; the link is 0.05 s slower on
+    every seed. The unpaired interval spans the spread, the paired one is the offset."""
+    spread = [1.2, 2.9, 1.7, 2.4, 1.9, 2.6, 1.4, 2.2]
+    runs = [make_run('simulated plant', s, 0.004, t) for s, t in enumerate(spread)]
+    runs += [make_run('link', s, 0.004, t + 0.05) for s, t in enumerate(spread)]
+    row = rows_by_criterion(runs)['settling_time_s']
+    scale = row['simulated_plant']
+    assert row['pairs'] == len(spread)
+    assert row['paired_pct'] == pytest.approx(0.05 / scale * 100)
+    lo, hi = row['paired_interval_pct']
+    assert lo == pytest.approx(row['paired_pct']) and hi == pytest.approx(row['paired_pct'])
+    un_lo, un_hi = row['diff_interval_pct']
+    assert un_hi - un_lo > 10 * (hi - lo + 1e-9)
+
+
+def test_a_seed_with_a_fault_on_either_stack_is_no_pair():
+    runs = [make_run('link', 0, 0.004), make_run('simulated plant', 0, 0.005),
+            make_run('link', 1, 0.004, faults=['+0.20 s: stale:imu']),
+            make_run('simulated plant', 1, 0.005), make_run('link', 2, 0.004)]
+    assert hr.paired_differences(runs, 'lqr', 2.0, 'mae_rad') == [pytest.approx(-0.001)]
+
+
+def test_a_pair_where_neither_settled_is_no_difference():
+    runs = [make_run(stack, 0, 0.004, math.inf) for stack in hr.STACKS]
+    assert hr.paired_differences(runs, 'lqr', 2.0, 'settling_time_s') == [0.0]
+
+
+@given(offsets=st.lists(st.floats(-0.01, 0.01), min_size=2, max_size=12))
+def test_the_paired_interval_holds_the_median_offset(offsets):
+    lo, hi = hr.paired_interval(offsets, 0.01)
+    median = float(sorted(offsets)[len(offsets) // 2] if len(offsets) % 2 else
+                   (sorted(offsets)[len(offsets) // 2 - 1]
+                    + sorted(offsets)[len(offsets) // 2]) / 2) / 0.01 * 100
+    assert lo - 1e-9 <= median <= hi + 1e-9

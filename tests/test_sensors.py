@@ -369,3 +369,45 @@ def test_lockstep_state_stays_finite_for_any_command_sequence(voltages):
             continue
         assert np.all(np.isfinite(out[-1].truth))
         assert abs(plant.core.applied_v) <= 12.0
+
+
+# --- the noise from the release (noise_from_release, --noise-from-release) ------------------
+
+def _free_imu_samples(seed: int, from_release: bool, held_periods: int, n: int = 40):
+    """The IMU samples of the first ``n`` IMU periods after a hold of ``held_periods``."""
+    imu = sensors.ImuModel(0.25, G, 0.01, sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,
+                           sensors.DEFAULT_ACCEL_NOISE_STD_M_S2,
+                           *sensors.noise_sources(seed, from_release))
+    core = PlantCore(model.preset('paper'), TILT_2DEG, 0, imu=imu,
+                     encoder=sensors.EncoderModel(1600), rates_hz=RATES)
+    core.held = True
+    imu_ns = plant_core.period_ns(RATES['imu'])
+    core.advance(held_periods * imu_ns, include_end=False)
+    core.let_go()
+    samples = core.advance(core.t_ns + n * imu_ns, include_end=False)
+    return np.array([np.concatenate([s.imu.accel, s.imu.gyro]) for s in samples
+                     if s.imu is not None])
+
+
+@given(seed=st.integers(0, 2 ** 31 - 1), hold_a=st.integers(1, 400),
+       hold_b=st.integers(1, 400))
+@settings(max_examples=25)
+def test_with_noise_from_release_the_free_run_reads_the_same_noise_whatever_the_hold(
+        seed, hold_a, hold_b):
+    a = _free_imu_samples(seed, True, hold_a)
+    b = _free_imu_samples(seed, True, hold_b)
+    assert len(a) == len(b) > 0
+    np.testing.assert_array_equal(a, b)
+
+
+def test_without_it_the_noise_goes_on_from_the_hold():
+    a = _free_imu_samples(0, False, 100)
+    b = _free_imu_samples(0, False, 101)
+    assert not np.allclose(a, b)                  # one more held sample: other noise
+    assert np.array_equal(a, _free_imu_samples(0, False, 100))   # but still seeded
+
+
+def test_the_release_stream_is_not_the_held_one():
+    rng, release_rng = sensors.noise_sources(7, True)
+    assert sensors.noise_sources(7, False)[1] is None
+    assert not np.allclose(rng.standard_normal(6), release_rng.standard_normal(6))

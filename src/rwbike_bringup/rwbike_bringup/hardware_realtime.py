@@ -5,12 +5,17 @@ simulated plant, with the same filter and controller.
 difference is the link. This module runs the installed executables, each at its defaults
 (no params file; the strategy and the initial tilt are the only choices), in real time:
 
-- **through the link**: ``fake_mcu --link PATH --tilt-deg D --noise-seed N --log-csv F``
-  + ``driver -p port:=PATH`` + ``complementary_filter`` + ``controller``; the truth is the
-  fake MCU's CSV (its clock);
-- **simulated plant**: ``sim -p initial_tilt_deg:=D -p noise_seed:=N`` + the same filter and
-  controller (imu sensing, the default); the truth is ``state/true`` (its stamps), the
-  release the plant's ``released_at_s`` in ``/diagnostics``.
+- **through the link**: ``fake_mcu --link PATH --tilt-deg D --noise-seed N
+  --noise-from-release --log-csv F`` + ``driver -p port:=PATH`` + ``complementary_filter`` +
+  ``controller``; the truth is the fake MCU's CSV (its clock);
+- **simulated plant**: ``sim -p initial_tilt_deg:=D -p noise_seed:=N -p
+  noise_from_release:=true`` + the same filter and controller (imu sensing, the default);
+  the truth is ``state/true`` (its stamps), the release the plant's ``released_at_s`` in
+  ``/diagnostics``.
+
+Both plants restart their IMU noise at the release from the seed's release stream, so run
+``N`` of each stack reads the same noise while the bike is free, however long each hold
+took: the runs of one seed are a pair.
 
 Each run is a new set of processes. The bike is held while the filter calibrates and let go
 once the controller is ready; the criteria are the paper's over ``window_s`` from the
@@ -22,7 +27,8 @@ how much the host held the loop up.
 ``python -m rwbike_bringup.hardware_realtime`` prints, per strategy and tilt, the median of
 each criterion over the runs of each stack, their spread, the difference of the medians
 and its 90 % bootstrap interval (how much of the difference the choice of runs alone
-explains) (docs/hardware.md, In real time). Real time on a loaded machine moves the criteria: run it
+explains), and the median of the per-seed differences with its own interval
+(docs/hardware.md, In real time). Real time on a loaded machine moves the criteria: run it
 on a quiet one.
 """
 
@@ -150,7 +156,8 @@ def _run_link(probe, folder, strategy, tilt_deg, seed, window_s, link, truth) ->
         group.start('rwbike_imu', 'complementary_filter')
         group.start('rwbike_control', 'controller', params={'strategy': strategy})
         group.start('rwbike_plant', 'fake_mcu', '--link', str(link), '--tilt-deg',
-                    str(tilt_deg), '--noise-seed', str(seed), '--log-csv', str(truth))
+                    str(tilt_deg), '--noise-seed', str(seed), '--noise-from-release',
+                    '--log-csv', str(truth))
         end = time.monotonic() + RUN_TIMEOUT_S
         while run_time_s(truth) < window_s + TAIL_S:
             _alive(group)
@@ -167,7 +174,7 @@ def run_simulated(probe: Probe, folder: Path, strategy: str, tilt_deg: float, se
     """One run of the simulated plant (realtime, imu sensing) + filter + controller."""
     samples: list = []       # (stamp_ns, tilt_rad)
     commands: list = []      # arrival (monotonic s)
-    diagnostics = _Diagnostics(probe)   # and the release instant, from the plant's
+    diagnostics = _Diagnostics(probe)
     probe.subscribe(JointState, contract.TRUE_STATE_TOPIC,
                     lambda m: samples.append((convert.stamp_to_ns(m.header.stamp),
                                               m.position[0])),
@@ -182,7 +189,8 @@ def run_simulated(probe: Probe, folder: Path, strategy: str, tilt_deg: float, se
     try:
         with ProcessGroup(folder) as group:
             group.start('rwbike_plant', 'sim', params={'initial_tilt_deg': float(tilt_deg),
-                                                       'noise_seed': seed})
+                                                       'noise_seed': seed,
+                                                       'noise_from_release': True})
             # The plant first, until the probe has its held samples: a best-effort reader
             # loses what comes before it has matched the writer (discovery takes up to
             # seconds here), and the plant holds the bike until the controller is ready.
@@ -290,10 +298,45 @@ def bootstrap_interval(link: list, simulated: list, level: float = 0.9) -> tuple
     return tuple(float(q) for q in np.percentile(diffs, [tail, 100 - tail]))
 
 
+def paired_interval(differences: list, scale: float, level: float = 0.9) -> tuple:
+    """The ``level`` interval (% of ``scale``) of the median of paired differences, by
+    resampling the pairs (:data:`BOOTSTRAP_RESAMPLES` times, seeded). ``(nan, nan)`` with
+    fewer than two pairs or no usable scale."""
+    d = np.asarray(differences, float)
+    if len(d) < 2 or not (math.isfinite(scale) and scale):
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    medians = np.median(rng.choice(d, (BOOTSTRAP_RESAMPLES, len(d))), axis=1) / scale * 100
+    tail = (1 - level) / 2 * 100
+    # Resampled medians themselves, not interpolated: a pair where one stack did not settle
+    # is an infinite difference, and inf - inf has no meaning.
+    return tuple(float(q) for q in np.percentile(medians, [tail, 100 - tail],
+                                                 method='inverted_cdf'))
+
+
+def paired_differences(runs: list[RealtimeRun], strategy: str, tilt_deg: float,
+                       key: str) -> list[float]:
+    """Criterion ``key`` through the link minus the simulated plant's, one per seed both
+    stacks ran without a fault (the same noise after the release: ``--noise-from-release``);
+    0 where neither settled, ``±inf`` where only one did."""
+    by_seed: dict = {}
+    for r in runs:
+        if (r.strategy, r.tilt_deg) == (strategy, tilt_deg) and not r.faults:
+            by_seed.setdefault(r.seed, {})[r.stack] = r.criteria[key]
+    out = []
+    for pair in by_seed.values():
+        if len(pair) == len(STACKS):
+            a, b = pair['link'], pair['simulated plant']
+            out.append(0.0 if a == b else a - b)
+    return out
+
+
 def summary(runs: list[RealtimeRun]) -> list[dict]:
     """Per strategy, tilt and criterion: each stack's median, min and max over its runs
     without a fault in the window, the difference of the medians (%, the link's against the
-    simulated plant's), and how many runs of each stack were left out (``left_out``)."""
+    simulated plant's), how many runs of each stack were left out (``left_out``), and, over
+    the seeds both stacks ran, the median of the paired differences (``paired_pct``, % of
+    the simulated plant's median) with its bootstrap interval and the number of pairs."""
     cases = sorted({(r.strategy, r.tilt_deg) for r in runs},
                    key=lambda c: (STRATEGIES.index(c[0]), c[1]))
     rows = []
@@ -315,8 +358,17 @@ def summary(runs: list[RealtimeRun]) -> list[dict]:
                          'simulated_range': (min(by_stack['simulated plant']),
                                              max(by_stack['simulated plant'])),
                          'left_out': {s: sum(1 for r in v if r.faults)
-                                      for s, v in case.items()}})
+                                      for s, v in case.items()},
+                         **_paired(runs, strategy, tilt, key, ref)})
     return rows
+
+
+def _paired(runs, strategy, tilt, key, scale) -> dict:
+    d = paired_differences(runs, strategy, tilt, key)
+    pct = (float(np.median(d)) / scale * 100 if d and math.isfinite(scale) and scale
+           else math.nan)
+    return {'pairs': len(d), 'paired_pct': pct,
+            'paired_interval_pct': paired_interval(d, scale)}
 
 
 def save_runs(runs: list[RealtimeRun], path: str | Path) -> None:
@@ -385,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
           f'{args.window_s:g} s from the release; runs in which the controller reported a '
           'fault (the host cut the loop off) left out')
     print(f'{"strategy":<8}  {"tilt":<4}  {"criterion":<17}  {"through the link":<27}  '
-          f'{"simulated plant":<27}  diff %  (90 % bootstrap)')
+          f'{"simulated plant":<27}  diff %  (90 % bootstrap)  paired %  (90 %)  pairs')
     for row in summary(runs):
         cells = [f'{row[k]:<8.4g} ({lo:.4g}-{hi:.4g})'
                  for k, (lo, hi) in (('link', row['link_range']),
@@ -394,9 +446,11 @@ def main(argv: list[str] | None = None) -> int:
         lo_pct, hi_pct = row['diff_interval_pct']
         left = (f'  (left out: {out["link"]} link, {out["simulated plant"]} simulated)'
                 if any(out.values()) and row['criterion'] == CRITERIA[0] else '')
+        p_lo, p_hi = row['paired_interval_pct']
         print(f'{row["strategy"]:<8}  {row["tilt_deg"]:<4g}  {row["criterion"]:<17}  '
               f'{cells[0]:<27}  {cells[1]:<27}  {row["diff_pct"]:+6.1f}  '
-              f'({lo_pct:+.0f} .. {hi_pct:+.0f}){left}')
+              f'({lo_pct:+.0f} .. {hi_pct:+.0f})'.ljust(122)
+              + f'  {row["paired_pct"]:+6.1f}  ({p_lo:+.0f} .. {p_hi:+.0f})  {row["pairs"]}{left}')
     return 0
 
 

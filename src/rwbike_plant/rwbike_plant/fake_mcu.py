@@ -32,8 +32,6 @@ import time
 import tty
 from pathlib import Path
 
-import numpy as np
-
 from rwbike_plant import model, protocol, sensors
 from rwbike_plant.fake_mcu_core import FakeMcu, FaultPlan, TruthRow
 
@@ -114,6 +112,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--gyro-bias-rad-s', type=_number(-1.0, 1.0),
                    default=sensors.DEFAULT_GYRO_BIAS_RAD_S, help='gyro x bias (rad/s)')
     p.add_argument('--noise-seed', type=int, default=0, help='seed of the sensor noise')
+    p.add_argument('--noise-from-release', action='store_true',
+                   help='restart the IMU noise from a stream of its seed at the release (the '
+                        'same seed, the same noise after it, however long the hold took)')
     p.add_argument('--clock-drift-ppm', type=_number(-10000.0, 10000.0), default=0.0,
                    help='how much faster the MCU clock runs than the host\'s (ppm)')
     p.add_argument('--clock-start-us', type=int, default=0,
@@ -222,13 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     params = model.preset(args.preset)
-    rng = np.random.default_rng(args.noise_seed)
     try:
         faults = FaultPlan(args.drop_fraction, args.corrupt_fraction, args.garbage_hz,
                            args.fault_seed, args.protocol_version)
         imu = sensors.ImuModel(args.imu_height_m, params.gravity_m_s2, args.gyro_bias_rad_s,
                                sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,
-                               sensors.DEFAULT_ACCEL_NOISE_STD_M_S2, rng)
+                               sensors.DEFAULT_ACCEL_NOISE_STD_M_S2,
+                               *sensors.noise_sources(args.noise_seed, args.noise_from_release))
         encoder = sensors.EncoderModel(sensors.DEFAULT_ENCODER_COUNTS_PER_REV,
                                        nominal_period_s=1.0 / protocol.ENCODER_RATE_HZ)
     except ValueError as err:

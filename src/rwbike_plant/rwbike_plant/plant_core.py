@@ -165,6 +165,12 @@ class PlantCore:
         """Pushes not yet over."""
         return tuple(self._pushes)
 
+    def let_go(self) -> None:
+        """The hand lets go of the held bike: it moves from now on, and the IMU's noise goes
+        on from its release stream if it has one (:meth:`ImuModel.on_release`)."""
+        self.held = False
+        self.imu.on_release()
+
     def reset_state(self, state) -> None:
         """Put the bike into ``state`` now (a hand setting it upright): time goes on.
 

@@ -75,7 +75,7 @@ class LockstepPlant:
     def release(self) -> None:
         """Let go of the held bike at the current period boundary ``t_k``."""
         if self.released_ns is None:
-            self.core.held = False
+            self.core.let_go()
             self.released_ns = self.t_k_ns
             self.end_ns = None if self.duration_ns == 0 else self.released_ns + self.duration_ns
 
@@ -154,7 +154,7 @@ class RealtimePlant:
         if self.released_ns is not None:
             return []
         out = self.tick(now_ns)
-        self.core.held = False
+        self.core.let_go()
         self.released_ns = self.core.t_ns
         self.end_ns = None if self.duration_ns == 0 else self.released_ns + self.duration_ns
         return out

@@ -96,6 +96,23 @@ def accel_tilt(accel) -> float:
     return math.atan2(float(accel[1]), float(accel[2]))
 
 
+#: The stream of a seed (``default_rng([seed, stream])``) the noise of the free run comes
+#: from when it restarts at the release (:func:`noise_sources`).
+RELEASE_NOISE_STREAM = 1
+
+
+def noise_sources(seed: int, from_release: bool = False
+                  ) -> tuple[np.random.Generator, np.random.Generator | None]:
+    """The ``rng`` and ``release_rng`` of an :class:`ImuModel` for a noise seed.
+
+    With ``from_release`` the free run's noise has a stream of its own (the seed's stream
+    ``RELEASE_NOISE_STREAM``), so two plants given the same seed, however long each held the
+    bike, read the same noise from the release on: a paired comparison of realtime runs.
+    """
+    rng = np.random.default_rng(seed)
+    return rng, (np.random.default_rng([seed, RELEASE_NOISE_STREAM]) if from_release else None)
+
+
 @dataclass(frozen=True)
 class ImuSample:
     """One IMU reading in the IMU frame: accelerometer (m/s²) and gyro (rad/s), shape (3,)."""
@@ -122,11 +139,15 @@ class ImuModel:
         Source of the noise; a seeded generator makes runs reproducible. Six normal draws
         are taken per sample, whatever the standard deviations, so the sequence does not
         depend on which noise is switched off.
+    release_rng : numpy.random.Generator, optional
+        Source of the noise from :meth:`on_release` on (the bike let go), instead of going
+        on with ``rng``: the noise of the free run is then the same however many samples the
+        hold took (:func:`noise_sources`).
     """
 
     def __init__(self, imu_height_m: float, gravity_m_s2: float, gyro_bias_rad_s: float,
                  gyro_noise_std_rad_s: float, accel_noise_std_m_s2: float,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, release_rng: np.random.Generator | None = None):
         self.imu_height_m = _check_nonnegative(imu_height_m, 'imu_height_m')
         if not (math.isfinite(gravity_m_s2) and gravity_m_s2 > 0):
             raise ValueError(f'gravity_m_s2 must be a finite number > 0, got {gravity_m_s2!r}')
@@ -139,6 +160,12 @@ class ImuModel:
         self.accel_noise_std_m_s2 = _check_nonnegative(accel_noise_std_m_s2,
                                                        'accel_noise_std_m_s2')
         self.rng = rng
+        self.release_rng = release_rng
+
+    def on_release(self) -> None:
+        """The bike is let go: the noise goes on from ``release_rng`` when there is one."""
+        if self.release_rng is not None:
+            self.rng, self.release_rng = self.release_rng, None
 
     def sample(self, tilt: float, tilt_rate: float, tilt_acc: float) -> ImuSample:
         """Read the IMU for the frame's tilt, tilt rate and tilt acceleration."""

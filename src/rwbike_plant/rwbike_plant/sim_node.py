@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
@@ -92,9 +91,9 @@ class PlantNode(Node):
         self.mode = p['mode']
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
-        rng = np.random.default_rng(p['noise_seed'])
         imu = sensors.ImuModel(p['imu_height_m'], p['gravity_m_s2'], p['gyro_bias_rad_s'],
-                               p['gyro_noise_std_rad_s'], p['accel_noise_std_m_s2'], rng)
+                               p['gyro_noise_std_rad_s'], p['accel_noise_std_m_s2'],
+                               *sensors.noise_sources(p['noise_seed'], p['noise_from_release']))
         encoder = sensors.EncoderModel(p['encoder_counts_per_rev'],
                                        nominal_period_s=1.0 / p['encoder_rate_hz'])
         x0 = [math.radians(p['initial_tilt_deg']), p['initial_tilt_rate_rad_s'],

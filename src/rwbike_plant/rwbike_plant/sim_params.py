@@ -116,6 +116,9 @@ def declare(r: ParameterRules) -> None:
               range=(0.0, 10.0))
     r.declare('noise_seed', 0, 'Seed of the sensor noise (same seed, same noise)',
               range=(0, 2 ** 31 - 1), read_only=True)
+    r.declare('noise_from_release', False, 'Restart the IMU noise from a stream of its seed '
+              'when the bike is let go: the same seed gives the same noise after the release '
+              'however long the hold took (paired realtime comparisons)', read_only=True)
     r.declare('encoder_counts_per_rev', sensors.DEFAULT_ENCODER_COUNTS_PER_REV,
               'Encoder counts per wheel revolution (64 per motor rev x 25:1 gear)',
               range=(1, 10_000_000), read_only=True)
