@@ -119,6 +119,12 @@ def _claim_free_domains() -> tuple[int, list[int]]:
 _DOMAIN_ID, _DOMAIN_LOCKS = _claim_free_domains()
 os.environ['ROS_DOMAIN_ID'] = str(_DOMAIN_ID)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# The tests freeze (SIGSTOP) and kill (SIGKILL) nodes on purpose. Fast DDS's shared-memory
+# transport does not take that well: a peer that dies or stops with its port in use can
+# block or crash the others (once, a plant died of SIGSEGV in destroy_node right after the
+# test had killed its frozen controller). UDP on the loopback has no such shared state, so
+# the session's processes use only that; nodes started by hand keep Fast DDS's default.
+os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
 
 from rwbike_bringup.probe import Probe  # noqa: E402
 from rwbike_bringup.processes import ProcessGroup  # noqa: E402

@@ -143,7 +143,8 @@ def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
     # An IMU run starts from a calibrated filter: it learnt the bias on the held bike.
     cal = entry['filter_calibration']
     if 'imu' in run:
-        assert cal['state'] == 'done' and cal['t_s'] < 0.0
+        # (its last report at or before t_0: one can fall on t_0 itself)
+        assert cal['state'] == 'done' and cal['t_s'] <= 0.0
         # The last report before t_0 comes at a wall-clock moment, any time after the
         # filter called itself calibrated: the bias it gives must agree with the plant's
         # within 3 of the standard deviations the filter claims (≤ 0.002 rad/s when 'done';
