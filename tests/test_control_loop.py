@@ -191,10 +191,18 @@ def test_lockstep_tick_waits_for_its_samples_and_gives_one_command():
     np.testing.assert_array_equal(tick.state, X)
     assert loop.on_sample(TRUE_STATE, T0 + DT // 2, X, T0) == []   # no tick pending
     x1 = tuple(1.1 * v for v in X)
-    loop.on_sample(TRUE_STATE, T0 + DT, x1, T0 + DT // 2)           # before the tick now
-    tick, = loop.on_tick(T0 + DT, wall_s=0.1)
-    assert tick.voltage == lqr_voltage(x1)
+    # The plant publishes the samples of t_1 before /clock = t_1: they make the tick at once
+    # (the node clock still reads t_0 + DT/2), and its timer then finds it done.
+    tick, = loop.on_sample(TRUE_STATE, T0 + DT, x1, T0 + DT // 2)
+    assert (tick.t_ns, tick.voltage) == (T0 + DT, lqr_voltage(x1))
+    assert loop.on_tick(T0 + DT, wall_s=0.1) == []
     assert loop.stats.ticks == 2 and loop.scheduler.stale_ticks == 0
+    assert loop.scheduler.ticks_before_timer == 1
+    # A sample that arrives while the clock still lags behind that tick is not time going
+    # back: nothing is reset.
+    loop.on_sample(TRUE_STATE, T0 + DT + DT // 2, x1, T0 + DT // 2)
+    assert loop.supervisor.counters().get('time_resets', 0) == 0
+    assert loop.diagnostics('periodic', T0 + DT // 2).values['ticks_before_timer'] == 1
 
 
 def test_a_pending_tick_times_out_on_the_wall_clock_and_is_counted():
@@ -213,8 +221,7 @@ def test_ready_once_armed_and_publishing_and_reported_on_change_only():
     loop.on_sample(TRUE_STATE, T0, X, T0)
     first, = loop.on_tick(T0, wall_s=0.0)
     assert first.ready is True and first.report and first.note == 'armed, lqr'
-    loop.on_sample(TRUE_STATE, T0 + DT, X, T0 + DT)
-    second, = loop.on_tick(T0 + DT, wall_s=0.0)
+    second, = loop.on_sample(TRUE_STATE, T0 + DT, X, T0)
     assert second.ready is None and not second.report and loop.ready
 
 
@@ -233,9 +240,8 @@ def test_an_imu_not_yet_valid_completes_the_tick_but_nothing_arms():
     tick, = loop.on_sample(IMU, T0, (0.01, 0.0), T0, frame_id=FRAME_ID, valid=False)
     assert tick.voltage == 0.0 and tick.ready is None and not loop.ready
     assert 'not_ready:imu' in loop.last_output.faults
-    loop.on_sample(WHEEL, T0 + DT, (0.0, 0.0), T0 + DT)
-    loop.on_sample(IMU, T0 + DT, (0.01, 0.0), T0 + DT, frame_id=FRAME_ID)
-    tick, = loop.on_tick(T0 + DT, wall_s=0.0)
+    assert loop.on_sample(WHEEL, T0 + DT, (0.0, 0.0), T0) == []   # the imu is missing
+    tick, = loop.on_sample(IMU, T0 + DT, (0.01, 0.0), T0, frame_id=FRAME_ID)
     assert tick.ready is True and tick.voltage == lqr_voltage((0.01, 0.0, 0.0, 0.0))
 
 

@@ -174,3 +174,112 @@ def test_property_every_tick_is_computed_exactly_once_and_in_order(events):
     assert [t.t_ns for t in computed] == ticks
     for tick in computed:  # a tick is stale exactly when it ran without its samples
         assert tick.stale == (tick.state is None or tick.input_age_s > 0)
+
+
+# --- lockstep: a tick from its samples, before its timer ------------------------------------
+
+def test_lockstep_after_the_first_tick_the_samples_of_the_next_make_it_at_once():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5, period_ns=10 * MS)
+    a.store(TRUE_STATE, 10 * MS, (0.1, 0.0, 0.0, 0.0))
+    assert s.on_sample() == []                  # the first tick waits for its timer
+    assert len(s.on_tick(10 * MS, wall_s=0.0)) == 1
+    a.store(TRUE_STATE, 15 * MS, (0.2, 0.0, 0.0, 0.0))
+    assert s.on_sample() == []                  # inside the period: not a tick's sample
+    a.store(TRUE_STATE, 20 * MS, (0.3, 0.0, 0.0, 0.0))
+    tick, = s.on_sample()                       # before /clock = 20 ms
+    assert tick.t_ns == 20 * MS and not tick.stale and tick.state[0] == 0.3
+    assert s.on_tick(15 * MS, wall_s=0.0) == []  # a timer that ran late, the clock behind
+    assert s.on_tick(20 * MS, wall_s=0.0) == []  # the tick's own timer: done already
+    assert s.ticks_before_timer == 1 and s.time_jumps_back == 0 and not s.pending
+    # A restart of time is still one: the timer goes back by more than time_reset_ns.
+    assert s.on_tick(0, wall_s=0.0) == [] and s.time_jumps_back == 1
+
+
+def test_lockstep_a_timer_far_behind_the_ticks_ran_late_unless_beyond_the_reset():
+    a = assembler()
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5, period_ns=10 * MS,
+                      time_reset_ns=1000 * MS)
+    a.store(TRUE_STATE, 2000 * MS, (0.1, 0.0, 0.0, 0.0))
+    assert len(s.on_tick(2000 * MS, wall_s=0.0)) == 1
+    for k in range(1, 4):
+        a.store(TRUE_STATE, (2000 + 10 * k) * MS, (0.1, 0.0, 0.0, 0.0))
+        assert len(s.on_sample()) == 1
+    assert s.on_tick(2010 * MS, wall_s=0.0) == []   # three periods late: nothing to do
+    assert s.time_jumps_back == 0
+    assert s.on_tick(1000 * MS, wall_s=0.0) == []   # a new run from 1 s
+    assert s.time_jumps_back == 1 and a.state() is None
+
+
+def test_realtime_ticks_never_run_before_their_timer():
+    a = assembler()
+    s = TickScheduler(a, lockstep=False, stale_timeout_s=0.2, period_ns=10 * MS)
+    a.store(TRUE_STATE, 10 * MS, (0.1, 0.0, 0.0, 0.0))
+    assert len(s.on_tick(10 * MS, wall_s=0.0)) == 1
+    a.store(TRUE_STATE, 20 * MS, (0.1, 0.0, 0.0, 0.0))
+    assert s.on_sample() == [] and s.period_ns is None
+
+
+@pytest.mark.parametrize('period_ns', [0, -1, 0.01, 10.0 * MS])
+def test_the_period_must_be_a_positive_integer_of_ns(period_ns):
+    with pytest.raises(ValueError, match='period_ns must be an integer > 0'):
+        TickScheduler(assembler(), lockstep=True, stale_timeout_s=0.5, period_ns=period_ns)
+
+
+@given(st.data())
+def test_property_lockstep_ticks_do_not_depend_on_the_delivery_order(data):
+    """The plant of docs/architecture.md against the scheduler, delivered in any order.
+
+    Period k: the plant publishes the IMU and wheel samples at t_k - 5 ms and t_k, each
+    followed by its /clock, then waits for one command. Each topic arrives in order, the
+    topics interleave as they may; /clock is best effort (any may be lost; the waiting plant
+    publishes it again) and the timer (deadlines n·δ) runs its callback whenever the
+    executor gets to it, reading the clock then. Every tick must be computed once, in order,
+    from the samples stamped at its time, and never wait for a timeout.
+    """
+    period, t0, periods = 10 * MS, 1000 * MS, 8
+    a = assembler('imu')
+    s = TickScheduler(a, lockstep=True, stale_timeout_s=0.5, period_ns=period,
+                      time_reset_ns=1000 * MS)
+    queues = {IMU: [], WHEEL: [], 'clock': []}
+    clock, deadline, timer_ready, computed = 0, period, False, []
+
+    def publish(k):
+        t_k = t0 + k * period
+        for stamp in ((t_k - 5 * MS, t_k) if k else (t_k,)):
+            queues[IMU].append(stamp)
+            queues[WHEEL].append(stamp)
+            if not data.draw(st.booleans(), 'clock lost'):
+                queues['clock'].append(stamp)
+
+    publish(0)
+    for _ in range(periods * 20):
+        if len(computed) == periods:
+            break
+        choices = [q for q, items in queues.items() if items] + (['timer'] if timer_ready else [])
+        if not choices:   # the plant waits at t_k: /clock = t_k again (the same time)
+            queues['clock'].append(t0 + len(computed) * period)
+            continue
+        what = data.draw(st.sampled_from(sorted(choices)), 'delivered')
+        new = []
+        if what == 'timer':
+            timer_ready = False
+            new = s.on_tick(clock, wall_s=0.0)
+        elif what == 'clock':
+            clock = queues['clock'].pop(0)
+            if clock >= deadline:
+                timer_ready, deadline = True, (clock // period + 1) * period
+        else:
+            stamp = queues[what].pop(0)
+            a.store(what, stamp, (stamp * 1e-9, 0.0))
+            new = s.on_sample()
+        for tick in new:
+            computed.append(tick)
+            if len(computed) < periods:
+                publish(len(computed))
+    t_ks = [t0 + k * period for k in range(periods)]
+    assert [tick.t_ns for tick in computed] == t_ks
+    for tick, t_k in zip(computed, t_ks):
+        assert not tick.stale and tick.input_age_s == 0.0
+        assert tuple(tick.state) == (t_k * 1e-9, 0.0, t_k * 1e-9, 0.0)
+    assert s.stale_ticks == 0 and s.time_jumps_back == 0 and not s.pending

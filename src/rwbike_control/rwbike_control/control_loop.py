@@ -170,9 +170,14 @@ class ControlLoop:
         self.assembler = StateAssembler(values['sensing'])
         # How long a lockstep tick waits (wall clock) for its samples; in realtime, how old
         # (node clock) the samples of a tick may be.
+        # Lockstep: a tick computed from its samples runs ahead of the node clock (its
+        # /clock is still on the way); a clock up to this far behind the latest time seen is
+        # that lag, not time going back (the supervisor's rule for stamps).
+        self._clock_lag_ns = round(config.stamp_reset_s * 1e9) if self.lockstep else 0
         self.scheduler = TickScheduler(
             self.assembler, self.lockstep, values['lockstep_wait_timeout_s'] if self.lockstep
-            else values['stale_timeout_s'])
+            else values['stale_timeout_s'], period_ns=round(config.control_period_s * 1e9),
+            time_reset_ns=self._clock_lag_ns)
         self.switcher = StrategySwitcher(values['strategy'], strategy_settings(values), build)
         self.supervisor = Supervisor(config,
                                      self._wrap(self.switcher.active, values['fault_injection']),
@@ -217,8 +222,11 @@ class ControlLoop:
 
     # --- time ----------------------------------------------------------------------------
     def _now_ns(self, clock_ns: int) -> int:
-        """The node clock; before the first /clock (lockstep) the latest time seen."""
-        return clock_ns if clock_ns > 0 else self._last_seen_ns
+        """The loop's time: the node clock, but the latest time seen before the first
+        ``/clock`` and, in lockstep, while the clock lags behind a tick that ran ahead of it."""
+        if clock_ns <= 0 or 0 < self._last_seen_ns - clock_ns <= self._clock_lag_ns:
+            return self._last_seen_ns
+        return clock_ns
 
     def _seen(self, t_ns: int) -> float:
         self._last_seen_ns = t_ns
@@ -249,7 +257,7 @@ class ControlLoop:
             Why the message could not be decoded (a ``REASON_*`` of
             :mod:`rwbike_control.samples`); ``('', '')`` when it could.
         """
-        arrival_ns = clock_ns if clock_ns > 0 else \
+        arrival_ns = self._now_ns(clock_ns) if clock_ns > 0 else \
             max(self._last_seen_ns, min(stamp_ns, _MAX_TIME_NS - 1))
         if source == IMU and frame_id != self.imu_frame:
             reason, detail = REASON_FRAME, f'frame {frame_id!r}, expected {self.imu_frame!r}'
@@ -377,6 +385,7 @@ class ControlLoop:
             'solve_time_max_s': stats.solve_max_s,
             'last_fault': self._last_fault,
             'stale_ticks': self.scheduler.stale_ticks,
+            'ticks_before_timer': self.scheduler.ticks_before_timer,
             'rejected_total': rejected_total,
             **{f'rejected_{k}': v for k, v in self.rejected.items()},
             'last_rejection': self._last_rejection,

@@ -8,8 +8,11 @@ each source (:class:`rwbike_control.control_loop.ControlLoop` judges every sampl
 ``docs/architecture.md``: a tick at ``t_k`` is *pending* until every source the sensing needs
 holds a sample stamped ``≥ t_k``; the arrival of the missing sample completes it, and a tick
 pending for longer than the stale timeout (wall clock) is computed with what is there and
-marked stale. Without lockstep (realtime), a tick runs at once on the newest samples and is
-stale when they are older than the timeout.
+marked stale. Once one tick has run, the next one, ``t_k + δ``, is computed as soon as its
+samples are all there, without waiting for the timer: in lockstep the plant publishes them
+before the ``/clock`` that fires it, so this takes a ``/clock`` delivery and a timer wake-up
+off every period, and the timer then finds its tick done. Without lockstep (realtime), a
+tick runs at once on the newest samples and is stale when they are older than the timeout.
 
 Times: sample stamps and ticks are integer nanoseconds (compared exactly); wall-clock
 arguments are float seconds from a monotonic clock.
@@ -175,16 +178,29 @@ class TickScheduler:
     stale_timeout_s : float
         Lockstep: how long (wall clock) a tick may stay pending. Realtime: how old (node
         clock) the samples may be before the tick is marked stale. > 0.
+    period_ns : int, optional
+        Lockstep: the control period δ (ns, > 0). With it, the tick after a computed one
+        runs as soon as its samples are there (see the module doc); without it every tick
+        waits for the timer. Not used in realtime.
+    time_reset_ns : int, optional
+        With ``period_ns``: a timer firing more than this (ns) before the last tick is a
+        restart of time; one less far behind ran late, behind the ticks its samples made
+        (its ``/clock`` came late). Default: ``period_ns``.
     """
 
-    def __init__(self, assembler: StateAssembler, lockstep: bool, stale_timeout_s: float):
+    def __init__(self, assembler: StateAssembler, lockstep: bool, stale_timeout_s: float,
+                 period_ns: int | None = None, time_reset_ns: int | None = None):
         if not (isinstance(stale_timeout_s, (int, float)) and math.isfinite(stale_timeout_s)
                 and stale_timeout_s > 0):
             raise ValueError(f'stale_timeout_s must be a finite number > 0, '
                              f'got {stale_timeout_s!r}')
+        if period_ns is not None and not (isinstance(period_ns, int) and period_ns > 0):
+            raise ValueError(f'period_ns must be an integer > 0 (ns), got {period_ns!r}')
         self.assembler = assembler
         self.lockstep = bool(lockstep)
         self.stale_timeout_s = float(stale_timeout_s)
+        self.period_ns = period_ns if self.lockstep else None
+        self.time_reset_ns = period_ns if time_reset_ns is None else int(time_reset_ns)
         self._pending_ns: int | None = None
         self._pending_since_s = 0.0
         self._last_tick_ns: int | None = None
@@ -192,6 +208,8 @@ class TickScheduler:
         self.stale_ticks = 0
         #: Times the clock went backwards (each resets the held samples).
         self.time_jumps_back = 0
+        #: Lockstep ticks computed on the arrival of their samples, before their timer.
+        self.ticks_before_timer = 0
 
     @property
     def pending(self) -> bool:
@@ -206,7 +224,13 @@ class TickScheduler:
         with what is there (stale), so every tick gets exactly one command.
         """
         ready: list[Tick] = []
-        if self._last_tick_ns is not None and t_ns < self._last_tick_ns:
+        last = self._last_tick_ns
+        if self.period_ns is not None and last is not None and \
+                last - self.time_reset_ns <= t_ns < last + self.period_ns:
+            # The timer of a tick that its samples already ran (its /clock came after them,
+            # or came late): nothing to do. A new tick's timer fires at last + δ or later.
+            return ready
+        if last is not None and t_ns < last:
             # A new run restarted the clock: samples of the old run must not be used.
             self.time_jumps_back += 1
             self._pending_ns = None
@@ -223,9 +247,22 @@ class TickScheduler:
         return ready
 
     def on_sample(self) -> list[Tick]:
-        """A sample was accepted: the pending tick if it is now complete."""
-        if self._pending_ns is not None and self.assembler.has_all(since_ns=self._pending_ns):
-            return [self._complete(stale=False)]
+        """A sample was accepted: the ticks it completes (none or one).
+
+        The pending tick if its samples are now all there; with ``period_ns`` and no tick
+        pending, the tick after the last one computed if its samples are all there.
+        """
+        if self._pending_ns is not None:
+            if self.assembler.has_all(since_ns=self._pending_ns):
+                return [self._complete(stale=False)]
+            return []
+        if self.period_ns is not None and self._last_tick_ns is not None:
+            next_ns = self._last_tick_ns + self.period_ns
+            if self.assembler.has_all(since_ns=next_ns):
+                # Lockstep: the plant published the samples of t_k + δ, so it is there.
+                self._last_tick_ns = self._pending_ns = next_ns
+                self.ticks_before_timer += 1
+                return [self._complete(stale=False)]
         return []
 
     def on_wall_time(self, wall_s: float) -> list[Tick]:
