@@ -147,8 +147,10 @@ def test_reduced_study_bags_open_with_rosbags_and_mcap(reduced_study, run):
         assert cal['state'] == 'done' and cal['t_s'] <= 0.0
         # The last report before t_0 comes at a wall-clock moment, any time after the
         # filter called itself calibrated: the bias it gives must agree with the plant's
-        # within 3 of the standard deviations the filter claims (≤ 0.002 rad/s when 'done';
-        # seen: 0.0153 ± 0.0020 just after 'done', 0.0108 ± 0.0013 0.17 s later).
+        # within 3 of the standard deviations the filter claims (≤ 0.002 rad/s when 'done').
+        # The plant's noise is seed 0's in every run, and the filter reads all of it: offline
+        # its bias error stays within 1.5 of them from 'done' to t_0. (A filter that left the
+        # rotation correction's noise out of its model once gave 0.0133 ± 0.0010 here.)
         std = cal['gyro_bias_std_rad_s']   # None (JSON) for an estimator with none
         tolerance = 0.002 if std is None else 3.0 * std
         assert std is None or std <= 0.002, cal

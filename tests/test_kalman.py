@@ -112,6 +112,46 @@ def test_a_constant_bias_is_recovered(bias, trajectory):
     assert np.mean(np.abs(rows[:, 1])) < 1e-3           # and the tilt is right
 
 
+def held_bike_errors(seeds, duration_s: float, imu_height_m: float, tilt: float = 0.02,
+                     bias: float = 0.01):
+    """The filter on the held bike, one noise seed per row: ``(bias error, bias std, tilt
+    error, tilt std)`` at each sample, shape (seeds, samples, 4)."""
+    out = []
+    for seed in seeds:
+        imu = sensors.ImuModel(HEIGHT_M, G, bias, sensors.DEFAULT_GYRO_NOISE_STD_RAD_S,
+                               sensors.DEFAULT_ACCEL_NOISE_STD_M_S2,
+                               np.random.default_rng(seed))
+        f = TiltKalmanFilter(KalmanConfig(imu_height_m=imu_height_m))
+        rows = []
+        for i in range(int(round(duration_s * 1e9 / DT_NS))):
+            s = imu.sample(tilt, 0.0, 0.0)
+            est = f.update(T0 + i * DT_NS, s.accel, s.gyro)
+            rows.append((est.gyro_bias_rad_s - bias, est.bias_std_rad_s, est.roll - tilt,
+                         est.roll_std_rad))
+        out.append(rows)
+    return np.array(out)
+
+
+@pytest.mark.parametrize('imu_height_m', [HEIGHT_M, 0.0], ids=['rotation_corrected', 'on_axis'])
+def test_the_standard_deviations_it_reports_are_its_errors(imu_height_m):
+    # The rotation correction's gyro difference puts two readings' noise in the measurement;
+    # a filter that leaves it out reported half its bias error (the error over the reported
+    # standard deviation had an rms of 2.2 at 0.5 s over these seeds, 1.6 at 1 s), and a test
+    # holding it to 3 of them failed. Over 100 noise seeds the rms of that ratio is 1, ±15 %.
+    rows = held_bike_errors(range(100), 1.5, imu_height_m)
+    for t_s in (0.5, 1.0, 1.5):
+        k = int(round(t_s * 1e9 / DT_NS)) - 1
+        for error, std in ((0, 1), (2, 3)):   # the bias, the tilt
+            ratio = rows[:, k, error] / rows[:, k, std]
+            assert np.sqrt(np.mean(ratio ** 2)) == pytest.approx(1.0, abs=0.15), (t_s, error)
+    # When it first calls itself calibrated the bias is within 3 of its standard deviations
+    # (≤ calibrated_bias_std_rad_s) but in the odd seed (1 in 370 for a normal error).
+    first = np.argmax(rows[:, :, 1] <= KalmanConfig().calibrated_bias_std_rad_s, axis=1)
+    at_first = rows[np.arange(rows.shape[0]), first]
+    assert np.all(at_first[:, 1] <= KalmanConfig().calibrated_bias_std_rad_s)
+    assert np.sum(np.abs(at_first[:, 0]) > 3.0 * at_first[:, 1]) <= 2
+
+
 def test_the_bias_is_learnt_while_held_before_release():
     # 1.5 s at rest, as the plant holds the bike: the estimate says it is calibrated.
     f = TiltKalmanFilter()
@@ -166,8 +206,29 @@ def test_any_finite_samples_keep_the_state_finite_and_the_covariance_positive(sa
         assert -math.pi < est.roll <= math.pi
         assert all(math.isfinite(v) for v in (est.roll, est.roll_rate, est.gyro_bias_rad_s))
         assert 0.0 <= est.accel_weight <= 1.0
-        P = f._P
-        assert np.allclose(P, P.T) and np.all(np.linalg.eigvalsh(P) > 0)
+        P = f.covariance   # [θ, b, n]: n's variance is 0 until the next interval is known
+        assert np.allclose(P, P.T) and np.all(np.linalg.eigvalsh(P[:2, :2]) > 0)
+        assert np.all(np.linalg.eigvalsh(P) >= -1e-12 * np.trace(P))
+
+
+@settings(max_examples=60, deadline=None)
+@given(gyro=st.floats(-9.0, 0.0), accel=st.floats(-9.0, 1.0), drift=st.floats(-12.0, 0.0),
+       height=st.floats(0.0, 10.0), rate_hz=st.floats(10.0, 2000.0))
+def test_the_steady_covariance_is_a_covariance_for_any_noise_settings(gyro, accel, drift,
+                                                                      height, rate_hz):
+    # An estimator switch starts the filter from it, whatever the user set within the
+    # parameters' ranges (log10 of the densities).
+    cfg = KalmanConfig(gyro_noise_rad_s_rthz=10.0 ** gyro, accel_noise_m_s2_rthz=10.0 ** accel,
+                       bias_drift_rad_s2_rthz=10.0 ** drift if drift > -12.0 else 0.0,
+                       imu_height_m=height)
+    p = cfg.steady_covariance(rate_hz)
+    assert p.shape == (2, 2) and np.all(np.isfinite(p)) and np.allclose(p, p.T)
+    assert np.all(np.linalg.eigvalsh(p) >= -1e-12 * np.trace(p)) and p[0, 0] > 0
+
+
+def test_the_steady_covariance_refuses_a_rate_that_is_not_positive():
+    with pytest.raises(ValueError, match=r'rate_hz must be a finite number > 0, got 0\.0'):
+        KalmanConfig().steady_covariance(0.0)
 
 
 # --- bad samples, gaps, restarts ----------------------------------------------------------------
@@ -182,13 +243,13 @@ def test_any_finite_samples_keep_the_state_finite_and_the_covariance_positive(sa
 def test_bad_samples_are_refused_counted_and_change_nothing(accel, gyro, reason):
     f = TiltKalmanFilter()
     f.update(T0, [0.0, 0.0, G], [0.01, 0.0, 0.0])
-    before, covariance = (f.roll, f.gyro_bias_rad_s, f.accepted), f._P.copy()
+    before, covariance = (f.roll, f.gyro_bias_rad_s, f.accepted), f.covariance
     with pytest.raises(RejectedSampleError, match='sample') as err:
         f.update(T0 + DT_NS, accel, gyro)
     assert err.value.reason == reason and f.rejected[reason] == 1
     assert sum(f.rejected.values()) == 1 and set(f.rejected) == set(REJECT_REASONS)
     assert (f.roll, f.gyro_bias_rad_s, f.accepted) == before
-    assert np.array_equal(f._P, covariance) and f.last_rejection
+    assert np.array_equal(f.covariance, covariance) and f.last_rejection
 
 
 def test_stamps_must_increase_and_the_first_sample_needs_gravity():

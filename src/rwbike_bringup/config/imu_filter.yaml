@@ -12,7 +12,7 @@
     # complementary only: start-up calibration of the gyro bias (s): the plant holds the
     # bike still until the controller is ready, and the controller does not act on the
     # filter's output until the calibration is done; a window over a moving bike is refused
-    # and repeated. (The Kalman filter learns the bias on the held bike in about 0.5 s.)
+    # and repeated. (The Kalman filter learns the bias on the held bike in about 0.65 s.)
     calibration_duration_s: 1.0
     time_constant_s: 1.0             # complementary: gyro/accelerometer crossover (s)
     expected_frame_id: imu_link      # raw samples in another frame are refused

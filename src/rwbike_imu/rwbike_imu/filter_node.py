@@ -36,7 +36,7 @@ bias and stamp (a valid estimate stays valid: the output does not jump), reporte
   the motor (``not_ready:imu``) until it is done; restarted on purpose under a balancing
   robot it should skip the calibration — see ``docs/nodes.md``. The Kalman filter's
   estimates are not valid until its bias estimate is certain (``calibrated_bias_std_rad_s``;
-  about 0.5 s of samples, at rest or moving); ``calibration`` is ``running`` until then.
+  about 0.65 s of samples, at rest or moving); ``calibration`` is ``running`` until then.
 - Every setting of either estimator is a parameter of the same name
   (:mod:`rwbike_imu.filter_params`), changeable at run time (validated against both
   estimators in the on-set callback, applied from the next sample, the state kept).

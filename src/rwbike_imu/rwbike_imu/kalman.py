@@ -15,15 +15,24 @@ Two errors of :class:`rwbike_imu.complementary.ComplementaryFilter` on the balan
   near upright the tangential term is orthogonal to gravity and hardly changes ``|a|``.
   With the gyro rate ``θ̇ = ω_x − b`` and its rate of change ``θ̈ ≈ Δω_x / Δt`` (the bias
   cancels in the difference), both terms are added back before the roll is taken
-  (:func:`gravity_tilt`). The difference of the gyro's white noise enters the
-  measurement; after the filter it is the gyro noise scaled by ``r / (g τ)`` (a few
-  percent), so no smoothing is applied (a smoothed difference lags the kick).
+  (:func:`gravity_tilt`). No smoothing is applied (a smoothed difference lags the kick).
+- **The correction's noise is in the model.** The difference carries the white noise of
+  two gyro readings, ``(n_{k+1} − n_k) / Δt``: times ``r / g`` it is about 12 times the
+  accelerometer's own tilt noise per sample at the defaults, and it is correlated with the
+  gyro noise the prediction integrates. A filter that leaves it out claims half its real
+  error: on the held bike, when it first called itself calibrated (0.002 rad/s), its bias
+  error was 0.0046 rad/s rms (300 noise seeds). So the last reading's noise ``n`` is a
+  state too; the filter's standard deviations are then its errors' (within 6 % over 300
+  seeds from 0.3 s on) and both errors are smaller.
 
-The filter (per accepted sample, ``Δt`` from the stamps)::
+The filter (per accepted sample, ``Δt`` from the stamps; ``x = [θ, b, n]``)::
 
-    predict  θ ← θ + (ω̄ − b) Δt,  P ← F P Fᵀ + diag(N_ω² Δt, N_b² Δt),  F = [[1, −Δt], [0, 1]]
-    measure  z = gravity_tilt(a, ω − b, Δω / Δt, r),  R = (N_a / g)² / (Δt w²)
-    update   K = P Hᵀ / (H P Hᵀ + R),  x ← x + K wrap(z − θ),  P ← P − K H P,  H = [1, 0]
+    predict  [θ, b, n_k] → [θ + (ω̄ − b − n_k/2) Δt, b, 0, n_k],  P ← F P Fᵀ + Q
+             (F, Q: :func:`prediction_model`; the new noise has variance N_ω² / Δt)
+    measure  z = gravity_tilt(a, ω − b, Δω / Δt, r) ≈ θ + h (n_{k+1} − n_k) + v,
+             h = ∂z/∂θ̈ / Δt,  R = (N_a / g)² / (Δt w²)
+    update   K = P Hᵀ / (H P Hᵀ + R),  x ← x + K wrap(z − ẑ),  P ← P − K H P,  H = [1, 0, h, −h]
+             then n_k is dropped: it is in no later prediction or measurement
 
 with ``ω`` the gyro's x reading and ``ω̄`` the mean of this and the previous one (the
 trapezoidal rule; with the newest reading alone the tilt runs ahead by ``θ̈ Δt / 2`` per
@@ -33,8 +42,9 @@ so the filter is the same at any sample rate: white noise of standard deviation 
 sample at rate f has density ``σ / √f``. ``w`` is the accelerometer's adaptive weight (1
 while ``| |f| − g |`` is within ``adaptive_full_trust_g`` of g, 0 beyond
 ``adaptive_no_trust_g``, linear in between; no update at 0), computed on the corrected
-specific force. In steady state this is a complementary filter with an integral (PI)
-correction of the bias (:meth:`KalmanConfig.steady_gains`).
+specific force. In steady state this is close to a complementary filter with an integral
+(PI) correction of the bias (:meth:`KalmanConfig.steady_gains`, the continuous-time filter
+without the correction's noise).
 
 The tilt rate returned is ``ω − b``, the newest reading: any smoothing would delay it, and
 a delayed rate changes the controller's damping (it even lowers the MAE of a run below the
@@ -52,9 +62,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from rwbike_imu.estimate import (
     ADAPTIVE_FULL_TRUST,
@@ -94,6 +106,28 @@ def gravity_tilt(accel, tilt_rate: float, tilt_acc: float, imu_height_m: float) 
     """
     return math.atan2(float(accel[1]) + imu_height_m * tilt_acc,
                       float(accel[2]) + imu_height_m * tilt_rate ** 2)
+
+
+def prediction_model(dt: float, gyro_noise_rad_s_rthz: float, bias_drift_rad_s2_rthz: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's prediction from ``[θ, b, n_k]`` to ``[θ, b, n_{k+1}, n_k]`` over ``Δt``.
+
+    ``n_k`` is the white noise of gyro x reading k (variance ``N_ω² / Δt``). The true tilt
+    moves by the mean of the two true rates, ``ω̄ − b − (n_k + n_{k+1}) / 2``, so the new
+    reading's noise enters the tilt as well as its own state.
+
+    Returns
+    -------
+    F : numpy.ndarray, shape (4, 3)
+        The transition of the state (the measured ``ω̄`` is the input).
+    Q : numpy.ndarray, shape (4, 4)
+        The covariance the new noise and the bias drift add.
+    """
+    F = np.array([[1.0, -dt, -0.5 * dt], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    new_noise = np.array([-0.5 * dt, 0.0, 1.0, 0.0])
+    Q = gyro_noise_rad_s_rthz ** 2 / dt * np.outer(new_noise, new_noise)
+    Q[1, 1] += bias_drift_rad_s2_rthz ** 2 * dt
+    return F, Q
 
 
 def _number(v) -> bool:
@@ -203,17 +237,45 @@ class KalmanConfig:
         k1 = math.sqrt(2.0 * k2 + (self.gyro_noise_rad_s_rthz / n_theta) ** 2)
         return k1, k2
 
-    def steady_covariance(self) -> np.ndarray:
-        """Covariance of ``[θ, b]`` the filter settles to with the accelerometer trusted.
+    def steady_covariance(self, rate_hz: float = 200.0) -> np.ndarray:
+        """Covariance of ``[θ, b]`` the filter settles to at rest, the accelerometer trusted.
 
-        The continuous-time Riccati solution for :meth:`steady_gains`:
-        ``P_θb = −N_b N_θ``, ``P_θθ = N_θ √(N_ω² + 2 N_b N_θ)``, ``P_bb = P_θθ N_b / N_θ``.
+        The discrete Riccati solution of the filter's own model (:func:`prediction_model`,
+        the rotation correction's noise included) at ``rate_hz`` samples per second (default:
+        the simulated IMU's). With ``N_b = 0`` the bias variance tends to 0; a drift of
+        ``10⁻⁶ N_ω`` stands for it.
         """
-        n_theta = self.accel_noise_m_s2_rthz / self.gravity_m_s2
-        n_b = self.bias_drift_rad_s2_rthz
-        p_tt = n_theta * math.sqrt(self.gyro_noise_rad_s_rthz ** 2 + 2.0 * n_b * n_theta)
-        p_tb = -n_b * n_theta
-        return np.array([[p_tt, p_tb], [p_tb, p_tt * n_b / n_theta]])
+        if not (_number(rate_hz) and rate_hz > 0):
+            raise ValueError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
+        dt = 1.0 / rate_hz
+        # A drift of a millionth of the gyro noise stands for N_b = 0: the solver needs every
+        # mode driven, and the bias variance it gives is then negligible.
+        drift = max(self.bias_drift_rad_s2_rthz, 1e-6 * self.gyro_noise_rad_s_rthz)
+        F, Q = prediction_model(dt, self.gyro_noise_rad_s_rthz, drift)
+        h = self.imu_height_m / self.gravity_m_s2 / dt   # upright: ∂z/∂θ̈ = r / g
+        H = np.array([[1.0, 0.0, h, -h]])
+        R = np.array([[(self.accel_noise_m_s2_rthz / self.gravity_m_s2) ** 2 / dt]])
+        # The prior of one sample to the next: the update keeps [θ, b, n_{k+1}] (n_k dropped).
+        A = F @ np.eye(3, 4)
+
+        def updated(prior):
+            gain = prior @ H.T / (H @ prior @ H.T + R)
+            return prior - gain @ H @ prior
+
+        try:
+            with warnings.catch_warnings(), np.errstate(all='ignore'):
+                warnings.simplefilter('ignore')
+                posterior = updated(scipy.linalg.solve_discrete_are(A.T, H.T, Q, R))
+            if not (np.all(np.isfinite(posterior)) and posterior[0, 0] > 0
+                    and np.all(np.linalg.eigvalsh(posterior[:2, :2]) >= 0)):
+                raise np.linalg.LinAlgError('no covariance')
+        except (np.linalg.LinAlgError, ValueError):
+            # Noise settings far apart defeat the solver: run the recursion itself (20 s).
+            posterior = np.diag([self.initial_tilt_std_rad ** 2,
+                                 self.initial_bias_std_rad_s ** 2, 0.0, 0.0])
+            for _ in range(min(int(20.0 * rate_hz), 20_000)):
+                posterior = updated(A @ posterior @ A.T + Q)
+        return 0.5 * (posterior[:2, :2] + posterior[:2, :2].T)
 
     def steady_time_constants_s(self) -> tuple[float, float]:
         """Time constants of the steady-state filter's error (s), fast then slow.
@@ -256,8 +318,12 @@ class TiltKalmanFilter(GatedEstimator):
 
     def _start(self) -> None:
         cfg = self._config
-        self._x = np.array([0.0, cfg.initial_gyro_bias_rad_s])
-        self._P = np.diag([cfg.initial_tilt_std_rad ** 2, cfg.initial_bias_std_rad_s ** 2])
+        # x = [θ, b, n]: n is the white noise of the last gyro x reading (0 before any).
+        self._x = np.array([0.0, cfg.initial_gyro_bias_rad_s, 0.0])
+        self._P = np.diag([cfg.initial_tilt_std_rad ** 2, cfg.initial_bias_std_rad_s ** 2, 0.0])
+        # The last reading's noise variance N_ω² / Δt needs the interval: set on the next
+        # prediction (an estimate taken over from another estimator does not carry it).
+        self._noise_variance_unset = True
         self._initialised = False
         self._t_ns: int | None = None
         self._last_gyro_x: float | None = None
@@ -287,7 +353,7 @@ class TiltKalmanFilter(GatedEstimator):
         if (config.initial_gyro_bias_rad_s, config.initial_bias_std_rad_s) != \
                 (old.initial_gyro_bias_rad_s, old.initial_bias_std_rad_s):
             self._x[1] = config.initial_gyro_bias_rad_s
-            self._P[0, 1] = self._P[1, 0] = 0.0
+            self._P[1, :] = self._P[:, 1] = 0.0
             self._P[1, 1] = config.initial_bias_std_rad_s ** 2
 
     def handover(self) -> Handover:
@@ -306,9 +372,9 @@ class TiltKalmanFilter(GatedEstimator):
         self._start()
         if state.stamp_ns is None or state.roll is None:
             return
-        self._x[:] = (wrap_angle(state.roll), state.gyro_bias_rad_s)
+        self._x[:2] = (wrap_angle(state.roll), state.gyro_bias_rad_s)
         if state.calibrated:
-            self._P = self._config.steady_covariance()
+            self._P[:2, :2] = self._config.steady_covariance()
         self._initialised = True
         self._t_ns = int(state.stamp_ns)
         self._last_gyro_x = (state.gyro_x_rad_s if state.gyro_x_rad_s is not None
@@ -338,6 +404,12 @@ class TiltKalmanFilter(GatedEstimator):
     def bias_std_rad_s(self) -> float:
         """Standard deviation of the bias estimate (rad/s)."""
         return math.sqrt(max(0.0, self._P[1, 1]))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance of the state ``[θ, b, n]`` (a copy): tilt, bias and the last gyro x
+        reading's noise, whose variance is 0 until the next sample gives the interval."""
+        return self._P.copy()
 
     @property
     def accel_weight(self) -> float:
@@ -391,8 +463,8 @@ class TiltKalmanFilter(GatedEstimator):
         gyro_x = float(s.gyro[0])
         tilt_acc = (gyro_x - self._last_gyro_x) / dt
         # Trapezoidal rule: exact while the rate changes linearly over the interval.
-        self._predict(0.5 * (gyro_x + self._last_gyro_x), dt)
-        self._correct(s.accel, gyro_x - self._x[1], tilt_acc, dt)
+        x, P = self._predict(0.5 * (gyro_x + self._last_gyro_x), dt)
+        self._correct(x, P, s.accel, gyro_x - x[1], tilt_acc, dt)
         self._t_ns = s.stamp_ns
         self._last_gyro_x = gyro_x
         self.accepted += 1
@@ -404,8 +476,11 @@ class TiltKalmanFilter(GatedEstimator):
         rate = gyro_x - self._x[1]
         # No previous gyro reading: θ̈ unknown, taken as 0; the centripetal term is known.
         self._x[0] = wrap_angle(gravity_tilt(a, rate, 0.0, cfg.imu_height_m))
+        self._x[2] = 0.0
+        self._P[0, :] = self._P[:, 0] = 0.0
+        self._P[2, :] = self._P[:, 2] = 0.0
         self._P[0, 0] = cfg.initial_tilt_std_rad ** 2
-        self._P[0, 1] = self._P[1, 0] = 0.0
+        self._noise_variance_unset = True
         self._initialised = True
         self._t_ns = t
         self._last_gyro_x = gyro_x
@@ -413,12 +488,17 @@ class TiltKalmanFilter(GatedEstimator):
         self.accepted += 1
         return self._estimate(gyro_x, 0.0)
 
-    def _predict(self, gyro_x: float, dt: float) -> None:
+    def _predict(self, gyro_x: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The state and covariance at the new reading (:func:`prediction_model`); the new
+        reading's noise ``n_{k+1}`` has no estimate yet (0)."""
         cfg = self._config
-        self._x[0] = wrap_angle(self._x[0] + (gyro_x - self._x[1]) * dt)
-        F = np.array([[1.0, -dt], [0.0, 1.0]])
-        Q = np.diag([cfg.gyro_noise_rad_s_rthz ** 2 * dt, cfg.bias_drift_rad_s2_rthz ** 2 * dt])
-        self._P = F @ self._P @ F.T + Q
+        if self._noise_variance_unset:
+            self._P[2, 2] = cfg.gyro_noise_rad_s_rthz ** 2 / dt
+            self._noise_variance_unset = False
+        theta, bias, noise = self._x
+        x = np.array([wrap_angle(theta + (gyro_x - bias - 0.5 * noise) * dt), bias, 0.0, noise])
+        F, Q = prediction_model(dt, cfg.gyro_noise_rad_s_rthz, cfg.bias_drift_rad_s2_rthz)
+        return x, F @ self._P @ F.T + Q
 
     def _weight_of(self, a: np.ndarray, rate: float, tilt_acc: float) -> float:
         cfg = self._config
@@ -430,19 +510,32 @@ class TiltKalmanFilter(GatedEstimator):
         return adaptive_weight(norm, cfg.gravity_m_s2, cfg.adaptive_full_trust_g,
                                cfg.adaptive_no_trust_g)
 
-    def _correct(self, a: np.ndarray, rate: float, tilt_acc: float, dt: float) -> None:
+    def _correct(self, x: np.ndarray, P: np.ndarray, a: np.ndarray, rate: float,
+                 tilt_acc: float, dt: float) -> None:
+        """Update the predicted ``x``, ``P`` (:meth:`_predict`) with the accelerometer's tilt.
+
+        The tilt acceleration of the rotation correction is the gyro's difference, so the
+        measurement carries both readings' noise: ``z = θ + h (n_{k+1} − n_k) + v`` with
+        ``h = ∂z/∂θ̈ / Δt``. Both are states; then ``n_k`` is dropped (not used again).
+        """
         cfg = self._config
         self._weight = self._weight_of(a, rate, tilt_acc)
-        if self._weight <= 0.0:
-            return
-        z = gravity_tilt(a, rate, tilt_acc, cfg.imu_height_m)
-        r = (cfg.accel_noise_m_s2_rthz / cfg.gravity_m_s2) ** 2 / dt / self._weight ** 2
-        P = self._P
-        gain = P[:, 0] / (P[0, 0] + r)
-        self._x += gain * wrap_angle(z - self._x[0])
-        self._x[0] = wrap_angle(self._x[0])
-        P = P - np.outer(gain, P[0, :])
-        self._P = 0.5 * (P + P.T)   # keep it symmetric against rounding
+        if self._weight > 0.0:
+            r = cfg.imu_height_m
+            y, z_axis = float(a[1]) + r * tilt_acc, float(a[2]) + r * rate ** 2
+            h = r * z_axis / (y * y + z_axis * z_axis) / dt
+            H = np.array([1.0, 0.0, h, -h])
+            z = gravity_tilt(a, rate, tilt_acc, r)
+            innovation = wrap_angle(z - (x[0] + h * (x[2] - x[3])))
+            variance = (cfg.accel_noise_m_s2_rthz / cfg.gravity_m_s2) ** 2 / dt \
+                / self._weight ** 2
+            PH = P @ H
+            gain = PH / (H @ PH + variance)
+            x = x + gain * innovation
+            x[0] = wrap_angle(x[0])
+            P = P - np.outer(gain, PH)
+        self._x = x[:3]
+        self._P = 0.5 * (P[:3, :3] + P[:3, :3].T)   # keep it symmetric against rounding
 
     def _estimate(self, gyro_x: float, tilt_acc: float) -> KalmanEstimate:
         return KalmanEstimate(
