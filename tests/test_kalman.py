@@ -223,7 +223,8 @@ def test_the_steady_covariance_is_a_covariance_for_any_noise_settings(gyro, acce
                        imu_height_m=height)
     p = cfg.steady_covariance(rate_hz)
     assert p.shape == (2, 2) and np.all(np.isfinite(p)) and np.allclose(p, p.T)
-    assert np.all(np.linalg.eigvalsh(p) >= -1e-12 * np.trace(p)) and p[0, 0] > 0
+    # (a tilt variance can round to 0: accelerometer noise of 1e-9 m/s²/√Hz at 10 Hz)
+    assert np.all(np.linalg.eigvalsh(p) >= -1e-12 * np.trace(p)) and p[0, 0] >= 0.0
 
 
 def test_the_steady_covariance_refuses_a_rate_that_is_not_positive():
