@@ -86,6 +86,29 @@ DEFAULT_GYRO_NOISE_RAD_S_RTHZ = 0.005 / math.sqrt(200.0)
 DEFAULT_ACCEL_NOISE_M_S2_RTHZ = 0.03 / math.sqrt(200.0)
 
 
+def gravity_components(accel, tilt_rate: float, tilt_acc: float, imu_height_m: float
+                       ) -> tuple[float, float]:
+    """Gravity's part of the specific force in the tilt plane, the frame's own acceleration removed.
+
+    Parameters
+    ----------
+    accel : array_like, shape (3,)
+        Specific force in the IMU frame (m/s²).
+    tilt_rate, tilt_acc : float
+        The frame's θ̇ (rad/s) and θ̈ (rad/s²).
+    imu_height_m : float
+        Height ``r`` of the IMU above the ground line (m).
+
+    Returns
+    -------
+    tuple of float
+        ``(a_y + r θ̈, a_z + r θ̇²)`` (m/s²): the tangential and centripetal terms of a point at
+        ``r`` on the rotating frame, the model of :func:`rwbike_plant.sensors.specific_force`.
+    """
+    return (float(accel[1]) + imu_height_m * tilt_acc,
+            float(accel[2]) + imu_height_m * tilt_rate ** 2)
+
+
 def gravity_tilt(accel, tilt_rate: float, tilt_acc: float, imu_height_m: float) -> float:
     """Tilt from an accelerometer on the rotating frame, its own acceleration removed (rad).
 
@@ -101,11 +124,10 @@ def gravity_tilt(accel, tilt_rate: float, tilt_acc: float, imu_height_m: float) 
     Returns
     -------
     float
-        ``atan2(a_y + r θ̈, a_z + r θ̇²)``: exact for the model of
+        ``atan2`` of :func:`gravity_components`: exact for the model of
         :func:`rwbike_plant.sensors.specific_force`.
     """
-    return math.atan2(float(accel[1]) + imu_height_m * tilt_acc,
-                      float(accel[2]) + imu_height_m * tilt_rate ** 2)
+    return math.atan2(*gravity_components(accel, tilt_rate, tilt_acc, imu_height_m))
 
 
 def prediction_model(dt: float, gyro_noise_rad_s_rthz: float, bias_drift_rad_s2_rthz: float
@@ -504,9 +526,8 @@ class TiltKalmanFilter(GatedEstimator):
         cfg = self._config
         if not cfg.adaptive_gain:
             return 1.0
-        r = cfg.imu_height_m
-        gravity = np.array([a[1] + r * tilt_acc, a[2] + r * rate ** 2])
-        norm = math.hypot(float(a[0]), float(np.hypot(*gravity)))
+        norm = math.hypot(float(a[0]),
+                          math.hypot(*gravity_components(a, rate, tilt_acc, cfg.imu_height_m)))
         return adaptive_weight(norm, cfg.gravity_m_s2, cfg.adaptive_full_trust_g,
                                cfg.adaptive_no_trust_g)
 
@@ -522,10 +543,10 @@ class TiltKalmanFilter(GatedEstimator):
         self._weight = self._weight_of(a, rate, tilt_acc)
         if self._weight > 0.0:
             r = cfg.imu_height_m
-            y, z_axis = float(a[1]) + r * tilt_acc, float(a[2]) + r * rate ** 2
+            y, z_axis = gravity_components(a, rate, tilt_acc, r)
             h = r * z_axis / (y * y + z_axis * z_axis) / dt
             H = np.array([1.0, 0.0, h, -h])
-            z = gravity_tilt(a, rate, tilt_acc, r)
+            z = math.atan2(y, z_axis)
             innovation = wrap_angle(z - (x[0] + h * (x[2] - x[3])))
             variance = (cfg.accel_noise_m_s2_rthz / cfg.gravity_m_s2) ** 2 / dt \
                 / self._weight ** 2
