@@ -19,12 +19,16 @@ run that did not balance fails the test, unless the host stalled the loop: a gap
 than ``MAX_STALL_S`` (30 ms from 3°, 50 ms from 2°) between two motor commands in the MCU's
 record, or stale input reported by the controller while the bike was free (seen here at a
 load average of 12 on 2 cores: commands up to a second apart, and the bike down; from 3°,
-at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too). Such a run is
+at 97 % of what ±12 V can catch, a run with commands 47 ms apart fell too), or ticks the
+controller computed from samples older than its stale timeout by their stamps (its
+``stale_ticks``: with two test suites at once on 2 cores, the samples queued up half a
+second behind real time and the bike fell with commands at most 29 ms apart). Such a run is
 made again (from 3° a new stack, after the reconnection a new fake MCU), up to
 ``ATTEMPTS`` times; a tilt whose every attempt stalled and fell is reported as a skip with
 that evidence, not a failure. The same for the 250 ms: a delay within it passes; a longer
 one fails unless the test saw the controller's commands stop for more than
-``KILL_STALL_S`` around that kill.
+``KILL_STALL_S`` around that kill, or the controller computing ticks from late samples in
+the second before it (the last samples then reach it long after their stamps).
 
 The controller says ``controller/ready`` itself (true while it is armed and commanding);
 the driver holds the fake's bike until it has seen it, so the release is the real
@@ -82,8 +86,10 @@ class Stack:
                                       params={'port': str(self.link),
                                               'diagnostics_period_s': 0.2})
         self.filter = processes.start('rwbike_imu', 'complementary_filter')
+        # Reports every 0.1 s: the stale-tick count over a run (Watcher.stale_ticks_between).
         self.controller = processes.start('rwbike_control', 'controller',
-                                          params={'strategy': strategy})
+                                          params={'strategy': strategy,
+                                                  'diagnostics_period_s': 0.1})
         self._arm = probe.node.create_client(Trigger, f'/{contract.CONTROLLER_NODE}/arm')
         self._arm_asked = 0.0
 
@@ -111,6 +117,7 @@ class Stack:
         """SIGKILL the fake MCU and remove its device node; the wall time of the kill."""
         os.kill(self.fake.pid, signal.SIGKILL)
         killed = time.monotonic()
+        self.killed_ns = time.time_ns()   # the same instant on the nodes' (system) clock
         self.fake.wait(timeout=10)
         self.link.unlink()
         return killed
@@ -146,6 +153,10 @@ class Stack:
         if any(t_free <= t <= t_end and 'stale' in v.get(contract.DIAG_KEY_FAULT, '')
                for t, v in self.watch.changes):
             return 'the controller saw stale input'
+        behind = self.watch.stale_ticks_between(int(t_free), int(t_end))
+        if behind:
+            return (f'the controller computed {behind} ticks from samples older than its '
+                    f'stale timeout (its input queued up behind real time)')
         return None
 
     def stop(self) -> None:
@@ -193,6 +204,13 @@ def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | 
     delay_s = (stale_ns - last_sample_ns) * 1e-9
     if delay_s <= STALE_BOUND_S:
         return None
+    # The last samples may have reached the controller long after their stamps (a loop
+    # behind real time): it could only see the loss once they stopped coming.
+    behind = w.stale_ticks_between(stack.killed_ns - 1_000_000_000, stack.killed_ns)
+    if behind:
+        return (f'not judged: 0 V {delay_s:.3f} s after the last sample, and in the second '
+                f'before the kill the controller computed {behind} ticks from samples older '
+                f'than its stale timeout')
     arrivals = [a for a in w.voltage_wall if a >= killed - 0.2][:40]
     gaps = np.diff(arrivals)
     assert len(gaps) and gaps.max() > KILL_STALL_S, \

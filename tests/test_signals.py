@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -181,3 +183,37 @@ def test_ros_arguments_rcl_cannot_parse_are_refused_in_one_line(processes, tmp_p
     log = processes.log_text(proc)
     assert f"{exe}: error: failed to initialize rcl: Couldn't parse parameter override rule: " \
            "'-p no_value_given'" in log and 'Traceback' not in log, log
+
+
+#: A stop signal whose C handler runs after ``signal``'s table became ``SIG_IGN``: another
+#: thread was already inside the handler (under load, as in a suite beside another). The
+#: script sets the kernel's handler back to CPython's by hand so that the order is certain.
+RACE_SCRIPT = '''
+import ctypes, os, signal, sys, time
+from rwbike_msgs_py import shutdown
+libc = ctypes.CDLL(None).signal
+libc.argtypes, libc.restype = (ctypes.c_int, ctypes.c_void_p), ctypes.c_void_p
+sig = int(sys.argv[1])
+signal.signal(sig, lambda *args: None)
+c_handler = libc(sig, 1)
+if sys.argv[2] == 'shutdown':
+    shutdown.ignore_stop_signals()
+signal.signal(sig, signal.SIG_IGN)
+libc(sig, c_handler)
+os.kill(os.getpid(), sig)
+time.sleep(0.05)
+print('end')
+'''
+
+
+@pytest.mark.parametrize(('sig', 'how', 'reported'), [
+    (signal.SIGINT, 'shutdown', False), (signal.SIGTERM, 'shutdown', False),
+    (signal.SIGINT, 'plain', True), (signal.SIGUSR1, 'shutdown', True)])
+def test_a_stop_signal_racing_the_final_ignore_is_not_reported(sig, how, reported):
+    """``ignore_stop_signals`` drops CPython's "ignored due to race condition" report for the
+    stop signals, and only for them (the plain script shows the report is really made)."""
+    done = subprocess.run([sys.executable, '-c', RACE_SCRIPT, str(int(sig)), how],
+                          capture_output=True, text=True, timeout=WAIT_S)
+    assert done.returncode == 0 and done.stdout == 'end\n', done
+    assert (f'Signal {int(sig)} ignored due to race condition' in done.stderr) is reported, \
+        done.stderr

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
 import signal
+import sys
 import threading
 
 import rclpy
@@ -30,6 +32,10 @@ _libc_signal = ctypes.CDLL(None).signal  # signal(2), to set SIG_IGN without Pyt
 _libc_signal.argtypes = (ctypes.c_int, ctypes.c_void_p)
 _libc_signal.restype = ctypes.c_void_p
 _SIG_IGN = 1  # the C constant (void (*)(int)) 1
+#: What CPython writes (as an unraisable OSError) for a signal whose C handler ran after its
+#: entry in :mod:`signal`'s table became ``SIG_IGN``.
+_RACE_REPORT = re.compile(r'Signal (\d+) ignored due to race condition')
+_hook_installed = False
 
 
 def init(args=None, context=None) -> None:
@@ -77,14 +83,34 @@ def ignore_stop_signals() -> None:
 
     ``SIG_IGN`` in :mod:`signal`'s table is the one disposition that CPython's finalization
     leaves in place (a Python handler is reset to ``SIG_DFL`` there, so a signal arriving
-    then kills the process: status -2). The kernel is told first, so that no signal can be
-    pending when the table changes (CPython reports one as "ignored due to race condition");
-    ``signal.signal`` runs the handler for any that was pending before.
+    then kills the process: status -2). The kernel is told first, and ``signal.signal``
+    runs the handler for any signal pending before. One race is left: a signal delivered
+    to another thread just before, whose C handler marks it pending only after the table
+    changed. CPython then reports it as an ``OSError`` "Signal 2 ignored due to race
+    condition" through :data:`sys.unraisablehook`, with a traceback on stderr; ignoring it
+    is what was asked, so that report (for these two signals only) is dropped.
     """
+    _absorb_race_reports()
     for sig in STOP_SIGNALS:
         _libc_signal(sig, _SIG_IGN)
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
+
+
+def _absorb_race_reports() -> None:
+    global _hook_installed
+    if _hook_installed:
+        return
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        exc = unraisable.exc_value
+        match = _RACE_REPORT.fullmatch(str(exc)) if isinstance(exc, OSError) else None
+        if match is None or int(match.group(1)) not in STOP_SIGNALS:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    _hook_installed = True
 
 
 def _install() -> None:
