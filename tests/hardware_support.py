@@ -7,6 +7,7 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from loop_support import StaleTickLog
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64
 
@@ -29,9 +30,7 @@ class Watcher:
         self.voltages: list = []
         self.diagnostics: dict = {}
         self.changes: list = []     # (stamp_ns, values) of the controller's 'change' reports
-        #: (stamp_ns, stale_ticks) of every controller report: the ticks it computed from
-        #: samples older than its stale timeout by their stamps (a loop behind real time).
-        self.stale_tick_counts: list = []
+        self.stale_ticks = StaleTickLog()   # a loop behind real time (loop_support)
         if raw:   # (the stack tests leave them out: the test's own load, 300 messages/s)
             node.create_subscription(Imu, contract.IMU_RAW_TOPIC, self.imu.append,
                                      contract.STREAM_QOS)
@@ -63,23 +62,9 @@ class Watcher:
         for status in msg.status:
             values = convert.diagnostic_values(status)
             self.diagnostics[status.name] = (status.level, status.message, values)
-            if 'control loop' not in status.name:
-                continue
-            stamp_ns = convert.stamp_to_ns(msg.header.stamp)
-            if values.get('report') == 'change':
-                self.changes.append((stamp_ns, values))
-            if 'stale_ticks' in values:
-                self.stale_tick_counts.append((stamp_ns, int(values['stale_ticks'])))
-
-    def stale_ticks_between(self, start_ns: int, end_ns: int) -> int:
-        """Ticks the controller computed from samples older than its stale timeout (by their
-        stamps) between its reports stamped in ``[start_ns, end_ns]``: its input was late.
-
-        Its supervisor judges freshness by arrival, so a loop whose samples queue up behind
-        real time (a loaded host) commands from old ones without a fault; this count shows it.
-        """
-        inside = [n for t, n in self.stale_tick_counts if start_ns <= t <= end_ns]
-        return inside[-1] - inside[0] if inside else 0
+            if 'control loop' in status.name and values.get('report') == 'change':
+                self.changes.append((convert.stamp_to_ns(msg.header.stamp), values))
+        self.stale_ticks.add(msg)
 
     def driver(self) -> tuple[int, str, dict] | None:
         """The driver's latest (level, message, values), None before the first."""

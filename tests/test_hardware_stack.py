@@ -86,7 +86,7 @@ class Stack:
                                       params={'port': str(self.link),
                                               'diagnostics_period_s': 0.2})
         self.filter = processes.start('rwbike_imu', 'complementary_filter')
-        # Reports every 0.1 s: the stale-tick count over a run (Watcher.stale_ticks_between).
+        # Reports every 0.1 s: the stale-tick count over a run (loop_support.StaleTickLog).
         self.controller = processes.start('rwbike_control', 'controller',
                                           params={'strategy': strategy,
                                                   'diagnostics_period_s': 0.1})
@@ -153,7 +153,7 @@ class Stack:
         if any(t_free <= t <= t_end and 'stale' in v.get(contract.DIAG_KEY_FAULT, '')
                for t, v in self.watch.changes):
             return 'the controller saw stale input'
-        behind = self.watch.stale_ticks_between(int(t_free), int(t_end))
+        behind = self.watch.stale_ticks.between(int(t_free), int(t_end))
         if behind:
             return (f'the controller computed {behind} ticks from samples older than its '
                     f'stale timeout (its input queued up behind real time)')
@@ -206,7 +206,7 @@ def check_stale_stop(stack: Stack, killed: float, changes_before: int) -> str | 
         return None
     # The last samples may have reached the controller long after their stamps (a loop
     # behind real time): it could only see the loss once they stopped coming.
-    behind = w.stale_ticks_between(stack.killed_ns - 1_000_000_000, stack.killed_ns)
+    behind = w.stale_ticks.between(stack.killed_ns - 1_000_000_000, stack.killed_ns)
     if behind:
         return (f'not judged: 0 V {delay_s:.3f} s after the last sample, and in the second '
                 f'before the kill the controller computed {behind} ticks from samples older '
