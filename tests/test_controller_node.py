@@ -442,6 +442,52 @@ def test_lockstep_tick_waits_for_its_samples(processes, ros_node):
     assert plant.diag['mode'] == 'lockstep' and plant.diag['ticks'] == '3'
 
 
+def test_lockstep_commands_wait_for_the_command_topic_to_connect(processes, ros_node):
+    # The plant may see the command publisher before that publisher has matched the plant's
+    # subscription; a lockstep command sent then would be lost. Two ticks are computed with
+    # nobody reading motor/voltage_cmd; once a reader connects it gets both, in order.
+    controller = start_controller(processes, {'use_sim_time': True,
+                                              'lockstep_wait_timeout_s': 5.0,
+                                              'diagnostics_period_s': 0.1})
+    node = ros_node.node
+    truth = node.create_publisher(JointState, contract.TRUE_STATE_TOPIC, contract.STREAM_QOS)
+    clock = node.create_publisher(Clock, contract.CLOCK_TOPIC, contract.CLOCK_QOS)
+    diag: dict = {}
+
+    def on_diag(msg):
+        for status in msg.status:
+            if 'control loop' in status.name:
+                diag.update(convert.diagnostic_values(status))
+
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag,
+                             contract.DIAGNOSTICS_QOS)
+    ros_node.spin_until(lambda: truth.get_subscription_count() >= 1
+                        and clock.get_subscription_count() >= 1
+                        and node.count_publishers(contract.VOLTAGE_TOPIC) >= 1 and diag,
+                        timeout=WAIT_S, what='the controller connected')
+    lqr = make_strategy('lqr')
+    t0, dt = convert.s_to_ns(1.0), convert.s_to_ns(0.01)
+    xs = [STATE, STATE * 1.1]
+    for k, x in enumerate(xs):
+        truth.publish(convert.state_to_joint_state(x, t0 + k * dt))
+
+        def ticked(k=k):
+            clock.publish(Clock(clock=convert.ns_to_stamp(t0 + k * dt)))
+            ros_node.spin_for(0.05)
+            return int(diag.get('ticks', 0)) > k
+        ros_node.spin_until(ticked, timeout=WAIT_S, what=f'tick {k}')
+    deep = copy.copy(contract.STREAM_QOS)
+    deep.depth = 1000
+    voltages: list[float] = []
+    node.create_subscription(Float64, contract.VOLTAGE_TOPIC,
+                             lambda m: voltages.append(m.data), deep)
+    ros_node.spin_until(lambda: len(voltages) >= 2, timeout=WAIT_S,
+                        what='the held commands')
+    ros_node.spin_for(0.2)
+    assert voltages == pytest.approx([lqr.compute(x).voltage for x in xs], abs=1e-12)
+    assert 'sending the 2 command(s) held until then' in processes.log_text(controller)
+
+
 def test_ready_waits_for_a_valid_imu_and_the_ticks_go_on_meanwhile(processes, ros_node):
     # Lockstep, IMU sensing. While the filter calibrates (imu/data flagged not valid) every
     # tick is computed — the loop must not stall — with 0 V, nothing arms, and

@@ -302,6 +302,36 @@ def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ro
     assert 'calibrated at' in log
 
 
+def test_in_lockstep_the_raw_input_is_taken_only_once_the_output_is_connected(processes,
+                                                                             ros_node):
+    """Lockstep: an estimate published before imu/data has matched its reader would be lost
+    (the chain would wait for it for ever), so imu/data_raw is subscribed only afterwards."""
+    node = ros_node.node
+    raw = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
+    diag: dict = {}
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.startswith(contract.FILTER_NODE):
+                diag.update(convert.diagnostic_values(status), message=status.message)
+
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag,
+                             contract.DIAGNOSTICS_QOS)
+    proc = processes.start('rwbike_imu', 'complementary_filter',
+                           params={'use_sim_time': True, 'diagnostics_period_s': 0.1})
+    ros_node.spin_until(lambda: 'message' in diag, timeout=30, what='the filter reporting')
+    assert diag['message'].startswith('lockstep: waiting for a subscriber of imu/data'), diag
+    assert raw.get_subscription_count() == 0
+    out: list[Imu] = []
+    node.create_subscription(Imu, contract.IMU_TOPIC, out.append, contract.STREAM_QOS)
+    ros_node.spin_until(lambda: raw.get_subscription_count() >= 1, timeout=30,
+                        what='the filter subscribing imu/data_raw')
+    raw.publish(convert.raw_imu([0.0, 0.0, G], [0.0, 0.0, 0.0], T0_NS, contract.IMU_FRAME))
+    ros_node.spin_until(lambda: out, timeout=30, what='the estimate of the first sample')
+    assert convert.stamp_to_ns(out[0].header.stamp) == T0_NS
+    assert 'imu/data connected: subscribing imu/data_raw' in processes.log_text(proc)
+
+
 @pytest.mark.parametrize('estimator', ESTIMATORS)
 def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(processes,
                                                                               ros_node,
@@ -317,10 +347,17 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
     """
     k_lqr = np.array([-435.5, -92.50, -0.0095, -1.1245])
     node = ros_node.node
-    truth, est, valid, answered = {}, {}, {}, set()
-    pub = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
+    truth, est, valid, answered, held = {}, {}, {}, set(), []
     ready = node.create_publisher(Bool, contract.CONTROLLER_READY_TOPIC, contract.READY_QOS)
     ready.publish(Bool(data=False))
+
+    def send_held():
+        # As the controller does in lockstep: no command is sent before the command
+        # publisher has matched the plant (a command sent earlier would be lost).
+        if held and pub.get_subscription_count():
+            for voltage in held:
+                pub.publish(convert.voltage_msg(voltage))
+            held.clear()
 
     def answer():
         for stamp in sorted(set(truth) & set(est) - answered):
@@ -329,7 +366,8 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
             x[0], x[1] = est[stamp]
             if valid[stamp] and not any(valid[s] for s in answered - {stamp}):
                 ready.publish(Bool(data=True))
-            pub.publish(convert.voltage_msg(float(np.clip(-k_lqr @ x, -12.0, 12.0))))
+            held.append(float(np.clip(-k_lqr @ x, -12.0, 12.0)))
+        send_held()
 
     def on_truth(msg):
         truth[convert.stamp_to_ns(msg.header.stamp)] = convert.joint_state_to_state(msg)
@@ -345,13 +383,18 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
                              contract.STREAM_QOS)
     node.create_subscription(JointState, contract.WHEEL_TOPIC, lambda _: None,
                              contract.STREAM_QOS)
-    node.create_subscription(Imu, contract.IMU_TOPIC, on_est, contract.STREAM_QOS)
+    est_sub = node.create_subscription(Imu, contract.IMU_TOPIC, on_est, contract.STREAM_QOS)
     processes.start('rwbike_imu', 'complementary_filter',
                     params={'use_sim_time': True, 'estimator': estimator})
+    # The controller's half of the start: the command topic is offered only once imu/data
+    # is connected to this node.
+    ros_node.spin_until(lambda: est_sub.get_publisher_count() >= 1, timeout=30,
+                        what='the filter publishing imu/data')
+    pub = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
     plant = processes.start('rwbike_plant', 'sim', params={
         'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
     # (The plant's log says what it still waits for, every 10 s.)
-    assert ros_node.wait(lambda: plant.poll() is not None, timeout=90), \
+    assert ros_node.wait(lambda: send_held() or plant.poll() is not None, timeout=90), \
         f'the lockstep run did not end within 90 s\n{processes.log_tails()}'
     assert plant.returncode == 0, processes.log_tails()
 
