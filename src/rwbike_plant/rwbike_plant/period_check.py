@@ -23,6 +23,8 @@ from rwbike_msgs_py.timing import CONTROL_PERIOD_PARAM
 
 #: How long (wall clock, s) a commanding node may take to answer before it is let be.
 ANSWER_WAIT_S = 5.0
+#: The node name rmw reports for an endpoint whose node the graph does not know.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 
 
 class _Question:
@@ -68,6 +70,11 @@ class PeriodCheck:
         if self._since_s is None:
             self._since_s = now_s
         for info in self._node.get_publishers_info_by_topic(self._topic):
+            if info.node_name == UNKNOWN_NODE_NAME:
+                # The graph has the endpoint but not (or no longer) its node: a node still
+                # being discovered (asked on a later poll, by name) or one that has just
+                # gone. Its parameter service cannot be named, so it is not waited for.
+                continue
             name = f'{info.node_namespace.rstrip("/")}/{info.node_name}'
             if name not in self._asked:
                 client = self._node.create_client(GetParameters, f'{name}/get_parameters')
