@@ -461,9 +461,13 @@ def test_lockstep_commands_wait_for_the_command_topic_to_connect(processes, ros_
 
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS_TOPIC, on_diag,
                              contract.DIAGNOSTICS_QOS)
+    # Both sides of the state/true link matched (this writer's count, and the controller's
+    # reader's count from its diagnostics), or the sample stamped t_0 could be missed.
     ros_node.spin_until(lambda: truth.get_subscription_count() >= 1
                         and clock.get_subscription_count() >= 1
-                        and node.count_publishers(contract.VOLTAGE_TOPIC) >= 1 and diag,
+                        and node.count_publishers(contract.VOLTAGE_TOPIC) >= 1
+                        and int(diag.get(contract.diag_key_publishers(
+                            contract.TRUE_STATE_TOPIC), 0)) >= 1,
                         timeout=WAIT_S, what='the controller connected')
     lqr = make_strategy('lqr')
     t0, dt = convert.s_to_ns(1.0), convert.s_to_ns(0.01)
@@ -553,8 +557,10 @@ def test_namespace_and_remapping_move_the_topics(processes, ros_node):
     start_controller(processes, {'sensing': 'imu', 'use_sim_time': True},
                      remaps={'__ns': '/bike1', 'motor/voltage_cmd': 'motor/cmd'})
     node = ros_node.node
-    # In lockstep the command topic is offered once imu/data (the filter's) is connected.
+    # In lockstep the command topic is offered once every input (the filter's imu/data, the
+    # plant's wheel/joint_states) is connected.
     node.create_publisher(Imu, '/bike1/' + contract.IMU_TOPIC, contract.STREAM_QOS)
+    node.create_publisher(JointState, '/bike1/' + contract.WHEEL_TOPIC, contract.STREAM_QOS)
 
     def names():
         try:

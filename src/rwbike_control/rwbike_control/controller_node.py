@@ -24,13 +24,14 @@ from functools import partial
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from rwbike_msgs_py import contract, convert, entry, params
+from rwbike_msgs_py.lockstep import FirstMatchPublisher
 
 from . import controller_params
 from .control_loop import NO_PROBLEM, ControlLoop, TickOutput, check_parameters
@@ -66,18 +67,18 @@ class ControllerNode(Node):
                   if values['sensing'] == 'imu' else
                   {contract.TRUE_STATE_TOPIC: (JointState, self._on_true_state)})
         # In lockstep the plant starts the run once it sees a subscriber on each of its sensor
-        # topics and this node's command publisher. It cannot see whether imu/data, which the
-        # filter publishes, is connected to this node: so the command topic is offered only
-        # once it is, and the filter's sample stamped t_0 cannot be lost to discovery.
-        self._waiting_for = {contract.IMU_TOPIC} & set(inputs) if self.lockstep else set()
+        # topics and this node's command publisher. It cannot see whether this node's
+        # subscriptions have matched their publishers (discovery is per side): so the command
+        # topic is offered only once every input is connected, and no sample stamped t_0 can
+        # be lost to discovery (rwbike_msgs_py.lockstep). Commands are held until the command
+        # topic has first matched the plant.
+        self._waiting_for = set(inputs) if self.lockstep else set()
         self._input_subs = {
             topic: self.create_subscription(msg_type, topic, callback, contract.STREAM_QOS,
                                             event_callbacks=SubscriptionEventCallbacks(
                                                 matched=partial(self._on_input_matched, topic)))
             for topic, (msg_type, callback) in inputs.items()}
         self._voltage_pub = None
-        self._held_commands: list[float] = []   # lockstep, before the first connection
-        self._command_connected = False
         if not self._waiting_for:
             self._offer_command_topic()
         # controller/ready: False until the supervisor drives the motor (latched, so a plant
@@ -132,34 +133,12 @@ class ControllerNode(Node):
                 self._offer_command_topic()
 
     def _offer_command_topic(self) -> None:
-        self._voltage_pub = self.create_publisher(
-            Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS,
-            event_callbacks=PublisherEventCallbacks(matched=self._on_command_matched))
+        self._voltage_pub = FirstMatchPublisher(
+            self, Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS, hold=self.lockstep,
+            on_sent_held=lambda n: self.get_logger().info(
+                f'{contract.VOLTAGE_TOPIC} connected: sending the {n} command(s) held until '
+                'then'))
         self.loop.publishing = True
-
-    def _send_command(self, voltage: float) -> None:
-        # Lockstep: the plant starts once it sees this publisher, which can be before this
-        # publisher has matched the plant's subscription (discovery is per side); a command
-        # published then would be lost and the chain would wait for it for ever. It is held
-        # until the publisher is first connected (one command per period still: none is
-        # repeated); after that, a command nobody reads is dropped as in realtime.
-        if self.lockstep and not self._command_connected:
-            if not self._voltage_pub.get_subscription_count():
-                self._held_commands.append(voltage)
-                return
-            self._on_command_matched(None)
-        self._voltage_pub.publish(convert.voltage_msg(voltage))
-
-    def _on_command_matched(self, info) -> None:
-        if self._command_connected or (info is not None and info.current_count < 1):
-            return
-        self._command_connected = True
-        if self._held_commands:
-            held, self._held_commands = self._held_commands, []
-            self.get_logger().info(f'{contract.VOLTAGE_TOPIC} connected: sending the '
-                                   f'{len(held)} command(s) held until then')
-            for voltage in held:
-                self._voltage_pub.publish(convert.voltage_msg(voltage))
 
     def _clock_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -216,7 +195,7 @@ class ControllerNode(Node):
             # The command first: in lockstep the plant is waiting for it. (Without the
             # command topic no plant has started yet: there is nobody to send it to.)
             if self._voltage_pub is not None:
-                self._send_command(tick.voltage)
+                self._voltage_pub.publish(convert.voltage_msg(tick.voltage))
             if tick.state is not None and self._estimate_pub.get_subscription_count():
                 self._estimate_pub.publish(convert.state_to_joint_state(tick.state, tick.t_ns))
             if tick.ready is not None:
