@@ -557,10 +557,8 @@ def test_namespace_and_remapping_move_the_topics(processes, ros_node):
     start_controller(processes, {'sensing': 'imu', 'use_sim_time': True},
                      remaps={'__ns': '/bike1', 'motor/voltage_cmd': 'motor/cmd'})
     node = ros_node.node
-    # In lockstep the command topic is offered once every input (the filter's imu/data, the
-    # plant's wheel/joint_states) is connected.
+    # In lockstep the command topic is offered once imu/data (the filter's) is connected.
     node.create_publisher(Imu, '/bike1/' + contract.IMU_TOPIC, contract.STREAM_QOS)
-    node.create_publisher(JointState, '/bike1/' + contract.WHEEL_TOPIC, contract.STREAM_QOS)
 
     def names():
         try:

@@ -302,11 +302,12 @@ def test_calibration_on_a_moving_imu_is_refused_logged_and_retried(processes, ro
     assert 'calibrated at' in log
 
 
-def test_in_lockstep_the_output_waits_for_its_links(processes, ros_node):
-    """Lockstep: imu/data is offered only once imu/data_raw is connected, and an estimate
-    made before imu/data has matched a subscriber is held, not lost (the chain would wait
-    for it for ever)."""
+def test_in_lockstep_the_raw_input_is_taken_only_once_the_output_is_connected(processes,
+                                                                             ros_node):
+    """Lockstep: an estimate published before imu/data has matched its reader would be lost
+    (the chain would wait for it for ever), so imu/data_raw is subscribed only afterwards."""
     node = ros_node.node
+    raw = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
     diag: dict = {}
 
     def on_diag(msg):
@@ -319,27 +320,16 @@ def test_in_lockstep_the_output_waits_for_its_links(processes, ros_node):
     proc = processes.start('rwbike_imu', 'complementary_filter',
                            params={'use_sim_time': True, 'diagnostics_period_s': 0.1})
     ros_node.spin_until(lambda: 'message' in diag, timeout=30, what='the filter reporting')
-    assert diag['message'] == ('lockstep: waiting for a publisher of imu/data_raw before '
-                               'offering imu/data'), diag
-    assert node.count_publishers(contract.IMU_TOPIC) == 0
-    raw = node.create_publisher(Imu, contract.IMU_RAW_TOPIC, contract.STREAM_QOS)
-    raw_key = contract.diag_key_publishers(contract.IMU_RAW_TOPIC)
-    ros_node.spin_until(lambda: raw.get_subscription_count() >= 1
-                        and int(diag.get(raw_key, 0)) >= 1
-                        and node.count_publishers(contract.IMU_TOPIC) >= 1, timeout=30,
-                        what='imu/data_raw connected and imu/data offered')
-    raw.publish(convert.raw_imu([0.0, 0.0, G], [0.0, 0.0, 0.0], T0_NS, contract.IMU_FRAME))
-    ros_node.spin_until(lambda: diag.get('accepted') == '1', timeout=30,
-                        what='the sample accepted')
-    ros_node.spin_until(lambda: diag['message'].startswith('lockstep: 1 estimate(s) held'),
-                        timeout=30, what='the estimate held')
+    assert diag['message'].startswith('lockstep: waiting for a subscriber of imu/data'), diag
+    assert raw.get_subscription_count() == 0
     out: list[Imu] = []
     node.create_subscription(Imu, contract.IMU_TOPIC, out.append, contract.STREAM_QOS)
-    ros_node.spin_until(lambda: out, timeout=30, what='the held estimate')
-    assert [convert.stamp_to_ns(m.header.stamp) for m in out] == [T0_NS]
-    log = processes.log_text(proc)
-    assert 'imu/data_raw connected: offering imu/data' in log
-    assert 'imu/data connected: sending the 1 estimate(s) held until then' in log
+    ros_node.spin_until(lambda: raw.get_subscription_count() >= 1, timeout=30,
+                        what='the filter subscribing imu/data_raw')
+    raw.publish(convert.raw_imu([0.0, 0.0, G], [0.0, 0.0, 0.0], T0_NS, contract.IMU_FRAME))
+    ros_node.spin_until(lambda: out, timeout=30, what='the estimate of the first sample')
+    assert convert.stamp_to_ns(out[0].header.stamp) == T0_NS
+    assert 'imu/data connected: subscribing imu/data_raw' in processes.log_text(proc)
 
 
 @pytest.mark.parametrize('estimator', ESTIMATORS)
@@ -396,13 +386,13 @@ def test_filter_calibrates_on_the_held_bike_and_tracks_the_plant_in_lockstep(pro
     est_sub = node.create_subscription(Imu, contract.IMU_TOPIC, on_est, contract.STREAM_QOS)
     processes.start('rwbike_imu', 'complementary_filter',
                     params={'use_sim_time': True, 'estimator': estimator})
-    plant = processes.start('rwbike_plant', 'sim', params={
-        'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
     # The controller's half of the start: the command topic is offered only once imu/data
-    # (which the filter offers once the plant's imu/data_raw reaches it) is connected here.
+    # is connected to this node.
     ros_node.spin_until(lambda: est_sub.get_publisher_count() >= 1, timeout=30,
                         what='the filter publishing imu/data')
     pub = node.create_publisher(Float64, contract.VOLTAGE_TOPIC, contract.COMMAND_QOS)
+    plant = processes.start('rwbike_plant', 'sim', params={
+        'mode': 'lockstep', 'duration_s': 2.0, 'wait_for': 'imu', 'noise_seed': 3})
     # (The plant's log says what it still waits for, every 10 s.)
     assert ros_node.wait(lambda: send_held() or plant.poll() is not None, timeout=90), \
         f'the lockstep run did not end within 90 s\n{processes.log_tails()}'

@@ -67,12 +67,13 @@ class ControllerNode(Node):
                   if values['sensing'] == 'imu' else
                   {contract.TRUE_STATE_TOPIC: (JointState, self._on_true_state)})
         # In lockstep the plant starts the run once it sees a subscriber on each of its sensor
-        # topics and this node's command publisher. It cannot see whether this node's
-        # subscriptions have matched their publishers (discovery is per side): so the command
-        # topic is offered only once every input is connected, and no sample stamped t_0 can
-        # be lost to discovery (rwbike_msgs_py.lockstep). Commands are held until the command
-        # topic has first matched the plant.
-        self._waiting_for = set(inputs) if self.lockstep else set()
+        # topics and this node's command publisher. It cannot see whether imu/data, which the
+        # filter publishes, is connected to this node: so the command topic is offered only
+        # once it is, and the filter's sample stamped t_0 cannot be lost to discovery. (Not
+        # for the plant's own topics: a test or recorder freezes the plant while this node
+        # connects, and a frozen plant cannot be discovered.) Commands are held until the
+        # command topic has first matched a subscriber (rwbike_msgs_py.lockstep).
+        self._waiting_for = {contract.IMU_TOPIC} & set(inputs) if self.lockstep else set()
         self._input_subs = {
             topic: self.create_subscription(msg_type, topic, callback, contract.STREAM_QOS,
                                             event_callbacks=SubscriptionEventCallbacks(

@@ -48,7 +48,7 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
@@ -62,7 +62,6 @@ from rwbike_imu.estimators import (
     switch_estimator,
 )
 from rwbike_msgs_py import contract, convert, entry, params
-from rwbike_msgs_py.lockstep import FirstMatchPublisher
 
 
 def _check_roll_variance(value) -> str | None:
@@ -111,19 +110,20 @@ class FilterNode(Node):
         self.non_finite_output = 0
         self._rejected_at_last_diag = 0
 
+        self._pub = self.create_publisher(Imu, contract.IMU_TOPIC, contract.STREAM_QOS,
+                                          event_callbacks=PublisherEventCallbacks(
+                                              matched=self._on_output_matched))
         self._diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS_TOPIC,
                                                contract.DIAGNOSTICS_QOS)
-        # Lockstep: imu/data is offered only once imu/data_raw is connected, and estimates
-        # are held until imu/data has first matched a subscriber, so that no sample of the
-        # chain is lost to discovery (rwbike_msgs_py.lockstep); the controller waits for
-        # imu/data before offering its command topic, which the plant waits for.
-        self._lockstep = bool(self.get_parameter('use_sim_time').value)
-        self._pub: FirstMatchPublisher | None = None
-        self._raw_sub = self.create_subscription(
-            Imu, contract.IMU_RAW_TOPIC, self._on_raw, contract.STREAM_QOS,
-            event_callbacks=SubscriptionEventCallbacks(matched=self._on_input_matched))
-        if not self._lockstep:
-            self._offer_output()
+        # In lockstep the plant starts the run once it sees a subscriber of imu/data_raw and
+        # of imu/data on its own view of the graph. That view can be seconds ahead of this
+        # node's: an estimate published while this node's publisher has not yet matched the
+        # controller's subscription is lost, and the lockstep chain waits for it for ever.
+        # So imu/data_raw is subscribed only once imu/data is connected (the controller does
+        # the same with its command topic), and the plant's t_0 sample finds a path through.
+        self._raw_sub = None
+        if not bool(self.get_parameter('use_sim_time').value):
+            self._subscribe_raw()
         self.add_post_set_parameters_callback(self._apply_parameters)
         # Wall clock: diagnostics keep coming while a lockstep simulation waits.
         self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
@@ -135,17 +135,15 @@ class FilterNode(Node):
                f'{values["calibration_duration_s"]:g} s' if name == 'complementary' else
                f', IMU height {values["imu_height_m"]:g} m'))
 
-    def _offer_output(self) -> None:
-        self._pub = FirstMatchPublisher(
-            self, Imu, contract.IMU_TOPIC, contract.STREAM_QOS, hold=self._lockstep,
-            on_sent_held=lambda n: self.get_logger().info(
-                f'{contract.IMU_TOPIC} connected: sending the {n} estimate(s) held until then'))
+    def _subscribe_raw(self) -> None:
+        self._raw_sub = self.create_subscription(Imu, contract.IMU_RAW_TOPIC, self._on_raw,
+                                                 contract.STREAM_QOS)
 
-    def _on_input_matched(self, info) -> None:
-        if info.current_count >= 1 and self._pub is None:
-            self.get_logger().info(f'{contract.IMU_RAW_TOPIC} connected: offering '
-                                   f'{contract.IMU_TOPIC}')
-            self._offer_output()
+    def _on_output_matched(self, info) -> None:
+        if info.current_count >= 1 and self._raw_sub is None:
+            self.get_logger().info(f'{contract.IMU_TOPIC} connected: subscribing '
+                                   f'{contract.IMU_RAW_TOPIC}')
+            self._subscribe_raw()
 
     def _apply_parameters(self, changed) -> None:
         values = params.changed(changed)
@@ -174,8 +172,6 @@ class FilterNode(Node):
         return sum(self.filter.rejected.values()) + self.wrong_frame
 
     def _on_raw(self, msg: Imu) -> None:
-        if self._pub is None:   # a sample before its link's matched event: it is connected
-            self._offer_output()
         frame = msg.header.frame_id
         if self.expected_frame_id and frame != self.expected_frame_id:
             self.wrong_frame += 1
@@ -258,13 +254,10 @@ class FilterNode(Node):
         values.update(estimator_status(f))
         values['last_rejection'] = f.last_rejection
         values[contract.diag_key_publishers(contract.IMU_RAW_TOPIC)] = (
-            self._raw_sub.get_publisher_count())
-        if self._pub is None:
-            message = (f'lockstep: waiting for a publisher of {contract.IMU_RAW_TOPIC} before '
-                       f'offering {contract.IMU_TOPIC}')
-        elif self._pub.held:
-            message = (f'lockstep: {self._pub.held} estimate(s) held until {contract.IMU_TOPIC} '
-                       'has a subscriber')
+            self._raw_sub.get_publisher_count() if self._raw_sub is not None else 0)
+        if self._raw_sub is None:
+            message = (f'lockstep: waiting for a subscriber of {contract.IMU_TOPIC} before '
+                       f'subscribing {contract.IMU_RAW_TOPIC}')
         # The status keeps its name (tools and layouts look for it); 'estimator' says which.
         status = convert.diagnostic_status(f'{self.get_name()}: complementary filter',
                                            'rwbike_imu', level, message, values)

@@ -1,16 +1,14 @@
 """Lockstep links that lose nothing to discovery.
 
-In lockstep every period waits for one message of each link, so a message lost is a run
-that waits for ever. DDS discovery is per side: a node can see a peer on its view of the
-graph seconds before the peer's endpoint has matched its own, and a sample published by
-a VOLATILE writer that has not matched its reader yet never reaches that reader. Two rules
-close that (``docs/nodes.md``, the controller's lockstep paragraph):
-
-- a node offers an output only once its inputs are connected (its subscriptions have
-  matched a publisher), so that the node downstream, which waits for that output, cannot
-  start the chain before it;
-- an output is held until its publisher has first matched a subscriber
-  (:class:`FirstMatchPublisher`), then sent in order, none repeated.
+In lockstep every period waits for the messages of the period, so a message lost can be a
+run that waits for ever. DDS discovery is per side: a node can see a peer on its view of
+the graph seconds before the peer's endpoint has matched its own, and a sample published
+by a VOLATILE writer that has not matched its reader yet never reaches that reader
+(``docs/nodes.md``, the controller's lockstep paragraph). The filter subscribes its input
+only once its output is connected, the controller offers its command topic only once
+``imu/data`` is connected, and the controller's commands go through
+:class:`FirstMatchPublisher`: what is published before its first match is held and sent,
+in order and none repeated, when it comes.
 """
 
 from __future__ import annotations
