@@ -17,6 +17,7 @@ from rwbike_control.sensing import (
     IMU,
     TRUE_STATE,
     WHEEL,
+    GridTimer,
     StateAssembler,
     TickScheduler,
     check_sensing,
@@ -283,3 +284,50 @@ def test_property_lockstep_ticks_do_not_depend_on_the_delivery_order(data):
         assert not tick.stale and tick.input_age_s == 0.0
         assert tuple(tick.state) == (t_k * 1e-9, 0.0, t_k * 1e-9, 0.0)
     assert s.stale_ticks == 0 and s.time_jumps_back == 0 and not s.pending
+
+
+# --- the lockstep control timer on sim time ------------------------------------------------------
+
+PERIOD_NS = 10 * MS
+
+
+def test_the_grid_timer_fires_once_per_period_on_the_plants_two_clocks_a_period():
+    # The plant's /clock: t_k, then t_k + 5 ms (the IMU grid), one period after another (the
+    # pattern rclpy's EventsExecutor fired twice at t_k and then skipped t_k + δ).
+    timer = GridTimer(PERIOD_NS, 0)
+    fired = [t for k in range(100, 200) for t in (k * PERIOD_NS, k * PERIOD_NS + 5 * MS)
+             if timer.on_clock(t)]
+    assert fired == [k * PERIOD_NS for k in range(100, 200)]
+
+
+@given(steps=st.lists(st.integers(0, 3 * PERIOD_NS), max_size=60),
+       start=st.integers(0, 10 * PERIOD_NS))
+def test_the_grid_timer_fires_on_the_first_change_into_each_new_period(steps, start):
+    # A clock that only goes forward: a firing exactly when the clock enters a later period
+    # of the grid start + k δ than the last firing (periods jumped over are skipped).
+    timer = GridTimer(PERIOD_NS, start)
+    now, last_slot = start, 0
+    for step in steps:
+        now += step
+        slot = (now - start) // PERIOD_NS
+        assert timer.on_clock(now) == (slot > last_slot), (now, slot, last_slot)
+        if slot > last_slot:
+            last_slot = slot
+            assert timer.due_ns == start + (slot + 1) * PERIOD_NS
+
+
+@given(back_ns=st.integers(1, 50 * PERIOD_NS), later_ns=st.integers(0, 3 * PERIOD_NS))
+def test_a_clock_set_back_restarts_the_timer_a_period_after_the_new_time(back_ns, later_ns):
+    timer = GridTimer(PERIOD_NS, 0)
+    assert timer.on_clock(100 * PERIOD_NS)
+    restart = 100 * PERIOD_NS - back_ns
+    assert not timer.on_clock(restart)
+    assert timer.due_ns == restart + PERIOD_NS
+    assert timer.on_clock(restart + later_ns) == (later_ns >= PERIOD_NS)
+
+
+@pytest.mark.parametrize('period', [0, -1, 1.5e7, None])
+def test_the_grid_timer_refuses_a_period_that_is_not_a_positive_integer(period):
+    match = rf'period_ns must be an integer > 0 \(ns\), got {period!r}'
+    with pytest.raises(ValueError, match=match):
+        GridTimer(period)

@@ -23,7 +23,8 @@ import time
 from functools import partial
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
@@ -36,7 +37,7 @@ from rwbike_msgs_py.lockstep import FirstMatchPublisher
 from . import controller_params
 from .control_loop import NO_PROBLEM, ControlLoop, TickOutput, check_parameters
 from .samples import REASON_DECODE, REASON_NON_FINITE
-from .sensing import IMU, TRUE_STATE, WHEEL
+from .sensing import IMU, TRUE_STATE, WHEEL, GridTimer
 
 #: How often, per wait timeout, a pending lockstep tick is checked against it (wall clock).
 _WATCHDOG_CHECKS_PER_TIMEOUT = 5
@@ -89,11 +90,19 @@ class ControllerNode(Node):
         self._ready_pub.publish(Bool(data=False))
         self.create_service(Trigger, '~/arm', self._on_arm)
         self.create_service(Trigger, '~/disarm', self._on_disarm)
-        # The control timer is on the node clock (sim time in lockstep: it fires when /clock
-        # reaches each t_k); the watchdog and diagnostics run on wall time, so they keep going
-        # while the simulation waits.
+        # The control timer is on the node clock; in lockstep (sim time) it is the GridTimer
+        # evaluated at each change of /clock, not an rclpy timer, which the EventsExecutor
+        # fires unreliably on sim time (sensing.GridTimer). The watchdog and diagnostics run
+        # on wall time, so they keep going while the simulation waits.
         period_s = values[contract.CONTROL_PERIOD_PARAM]
-        self.create_timer(period_s, self._on_control_timer)
+        if self.lockstep:
+            self._grid = GridTimer(convert.s_to_ns(period_s), self._clock_ns())
+            self._clock_jumps = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1),
+                              min_backward=Duration(nanoseconds=-1)),
+                post_callback=self._on_clock_change)
+        else:
+            self.create_timer(period_s, self._on_control_timer)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
             self._watchdog = self.create_timer(
@@ -188,6 +197,11 @@ class ControllerNode(Node):
     def _on_control_timer(self) -> None:
         self._publish_ticks(self.loop.on_tick(self._clock_ns(), time.monotonic()))
 
+    def _on_clock_change(self, _jump) -> None:
+        # (called by rcl while the /clock callback sets the clock, on the executor's thread)
+        if self._grid.on_clock(self._clock_ns()):
+            self._on_control_timer()
+
     def _on_watchdog(self) -> None:
         self._publish_ticks(self.loop.on_wall_time(time.monotonic()))
 
@@ -234,7 +248,7 @@ class ControllerNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run rwbike_control controller``: :func:`rwbike_msgs_py.entry.run_node`."""
-    return entry.run_node(ControllerNode, args)
+    return entry.run_node(ControllerNode, args, events_executor=True)
 
 
 if __name__ == '__main__':

@@ -13,6 +13,8 @@ samples are all there, without waiting for the timer: in lockstep the plant publ
 before the ``/clock`` that fires it, so this takes a ``/clock`` delivery and a timer wake-up
 off every period, and the timer then finds its tick done. Without lockstep (realtime), a
 tick runs at once on the newest samples and is stale when they are older than the timeout.
+:class:`GridTimer` says when the lockstep timer of the ticks fires, from the changes of the
+sim-time clock.
 
 Times: sample stamps and ticks are integer nanoseconds (compared exactly); wall-clock
 arguments are float seconds from a monotonic clock.
@@ -283,3 +285,49 @@ class TickScheduler:
             self.stale_ticks += 1
         return Tick(t_ns=t_ns, state=state, stale=stale, input_age_s=age_s,
                     not_ready=self.assembler.not_ready())
+
+
+class GridTimer:
+    """When a timer of period δ fires on a clock set from outside (sim time, ``/clock``).
+
+    The controller's lockstep tick: rcl's rule for a timer on the ROS clock, evaluated at
+    each change of the clock instead of by an executor (rclpy's ``EventsExecutor`` runs a
+    sim-time timer twice on one ``/clock`` and then skips a period when two ``/clock``
+    messages come in a row, as the plant's IMU grid sends them: a tick that only its timer
+    could start, with its samples lost, then never came and the loop stood still). It
+    fires at most once per change, when the clock has reached the next due time; the due
+    time then moves on by whole periods past the clock, so periods the clock jumped over
+    are skipped. A clock set back behind the last firing makes the next one due a period
+    after the new time, as rcl does.
+
+    Parameters
+    ----------
+    period_ns : int
+        δ in ns, > 0.
+    start_ns : int
+        The clock when the timer is created; the first firing is due at ``start_ns + δ``.
+    """
+
+    def __init__(self, period_ns: int, start_ns: int = 0):
+        if not (isinstance(period_ns, int) and period_ns > 0):
+            raise ValueError(f'period_ns must be an integer > 0 (ns), got {period_ns!r}')
+        self.period_ns = period_ns
+        self._last_ns = int(start_ns)
+        self._due_ns = self._last_ns + period_ns
+
+    @property
+    def due_ns(self) -> int:
+        """The clock time (ns) at which it fires next."""
+        return self._due_ns
+
+    def on_clock(self, now_ns: int) -> bool:
+        """The clock is now ``now_ns``: whether the timer fires."""
+        now_ns = int(now_ns)
+        if now_ns < self._last_ns:
+            self._last_ns, self._due_ns = now_ns, now_ns + self.period_ns
+            return False
+        if now_ns < self._due_ns:
+            return False
+        self._due_ns += ((now_ns - self._due_ns) // self.period_ns + 1) * self.period_ns
+        self._last_ns = now_ns
+        return True

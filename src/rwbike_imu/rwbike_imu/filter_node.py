@@ -269,7 +269,7 @@ class FilterNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run rwbike_imu complementary_filter``: :func:`rwbike_msgs_py.entry.run_node`."""
-    return entry.run_node(FilterNode, args)
+    return entry.run_node(FilterNode, args, events_executor=True)
 
 
 if __name__ == '__main__':

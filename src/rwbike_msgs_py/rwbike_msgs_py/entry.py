@@ -8,7 +8,10 @@
 Ctrl-C and SIGTERM, once or many times, at any moment after ``main`` has begun: exit status
 0, no traceback (:mod:`rwbike_msgs_py.shutdown`). A start-up parameter the node refuses (a
 ``ValueError`` from its constructor) or ``--ros-args`` rcl cannot parse: one line
-``<executable>: error: <why>``, status 2.
+``<executable>: error: <why>``, status 2. The nodes of the control loop (plant, filter,
+controller) pass ``events_executor=True``: rclpy's ``EventsExecutor`` dispatches each event
+without rebuilding a wait set, which was most of a lockstep period's wall time
+(``docs/benchmarks.md``); the other nodes keep the ``SingleThreadedExecutor``.
 Why it is done this way: ``docs/nodes.md`` (Stopping a node).
 """
 
@@ -20,6 +23,7 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
@@ -35,7 +39,7 @@ DEFAULT_ROS_ARGS = ('--ros-args', '-p', 'start_type_description_service:=false',
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
-             prog: str | None = None) -> int:
+             prog: str | None = None, events_executor: bool = False) -> int:
     """Run a node in this process until a stop signal or its own end; the exit status.
 
     Stop signals are caught first, then rclpy is initialised without its own signal
@@ -54,6 +58,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         override them. Arguments rcl cannot parse are refused the same way.
     prog : str, optional
         Name in the refusal message; the executable's file name by default.
+    events_executor : bool, optional
+        Spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``) instead of the
+        ``SingleThreadedExecutor``. Only for a node that creates no guard condition (that
+        executor refuses them) and whose subscriptions take deserialized messages.
 
     Returns
     -------
@@ -68,14 +76,13 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
             shutdown.init(argv[:1] + list(DEFAULT_ROS_ARGS) + argv[1:])
         except _rclpy.RCLError as err:  # --ros-args that rcl cannot parse
             return _refuse(name, err)
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor() if events_executor else SingleThreadedExecutor()
         try:
             node = make_node()
         except ValueError as err:
             return _refuse(name, err)
         executor.add_node(node)
-        stop = shutdown.stop_on_signals(node, getattr(node, 'finished', None))
-        executor.spin_until_future_complete(stop)
+        shutdown.spin_until_stopped(executor, node, getattr(node, 'finished', None))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -27,10 +27,12 @@ publishes the samples stamped ``t_k`` then ``/clock = t_k``, waits for one volta
 samples inside it (each followed by its ``/clock``), and repeats; ``duration_s > 0`` ends
 the run cleanly after that much simulated time from the release.
 
-Design: everything runs in callbacks of one single-threaded executor on the main thread —
+Design: everything runs in callbacks of one executor (rclpy's ``EventsExecutor``) on the main
+thread —
 steady-clock timers (immune to ``use_sim_time``: the plant drives sim time, it must not wait
 on it) and the command subscription, which integrates a period when the command arrives.
-Nothing blocks, so a stop request is served at once (:func:`rwbike_msgs_py.entry.run_node`).
+Nothing blocks, so a stop request is served within
+:data:`rwbike_msgs_py.shutdown.EVENTS_POLL_S` (:func:`rwbike_msgs_py.entry.run_node`).
 """
 
 from __future__ import annotations
@@ -511,7 +513,7 @@ class PlantNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run rwbike_plant sim``: :func:`rwbike_msgs_py.entry.run_node`."""
-    return entry.run_node(PlantNode, args)
+    return entry.run_node(PlantNode, args, events_executor=True)
 
 
 if __name__ == '__main__':
