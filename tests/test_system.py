@@ -390,10 +390,10 @@ def test_lockstep_criteria_equal_offline_simulation(tmp_path, ros_node, strategy
     np.testing.assert_allclose(truth, offline.x, rtol=0, atol=1e-6)
 
 
-#: The solver variants besides each strategy's default, in a lockstep run. ``ipopt`` is left
-#: out: its solves take up to several ms of CPU at N = 5, past the supervisor's 7 ms budget
-#: on a loaded machine, and the LQR fallback on those ticks would make the run differ from
-#: the offline loop by chance (docs/benchmarks.md has its figures).
+#: The solver variants besides each strategy's default, in a lockstep run equal to the
+#: offline loop. ``ipopt`` has a test of its own below: its solves take up to several ms of
+#: CPU at N = 5, past the supervisor's budget on a loaded machine, and the LQR fallback on
+#: those ticks would make the run differ from the offline loop by chance.
 LOCKSTEP_SOLVERS = [('lmpc', 'osqp'), ('nmpc', 'sqp'), pytest.param('nmpc', 'rti_c',
                     marks=pytest.mark.skipif(bool(compiler_problem()),
                                              reason=compiler_problem()))]
@@ -414,6 +414,27 @@ def test_lockstep_with_another_solver_equals_its_offline_simulation(tmp_path, ro
     # the offline loop's physics steps (1 ms) at the run's 100 Hz samples.
     samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
     np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
+
+
+def test_lockstep_with_ipopt_answers_every_tick_and_balances(tmp_path, ros_node):
+    # IPOPT's solves take milliseconds of CPU (docs/benchmarks.md): a tick past the solve
+    # budget gets the LQR command (fallback_ticks), on a loaded machine now and then. So the
+    # equality with the offline loop is asked only of a run without one; what must hold
+    # whatever the load is that of every lockstep run (run_lockstep: one command per tick,
+    # every tick from its samples), IPOPT in charge, and the bike brought back.
+    duration = 2.0
+    run = run_lockstep(tmp_path, ros_node, 'nmpc', 'ideal', 3.0, duration,
+                       controller_params={'nmpc_solver': 'ipopt'}, label='nmpc/ipopt')
+    diag = run.controller_diag()
+    assert diag['nmpc_solver'] == 'ipopt', diag
+    late = run.t_s >= duration - 0.5
+    assert np.abs(run.tilt_deg[late]).max() < 0.5, np.abs(run.tilt_deg[late]).max()
+    if diag.get('fallback_ticks', '0') == '0':
+        offline = closed_loop.simulate(
+            make_strategy('nmpc', StrategyConfig(), solver='ipopt'),
+            closed_loop.initial_state(3.0), duration)
+        samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
+        np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
 
 
 # --- switching while the loop runs --------------------------------------------------------------
