@@ -26,6 +26,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.task import Future
 
 from rwbike_msgs_py import shutdown
 
@@ -36,6 +37,9 @@ REFUSED_STATUS = 2
 #: Fast DDS 2.14 can deadlock: ``docs/nodes.md``); every message type here is a standard
 #: interface, known to any ROS 2 install.
 DEFAULT_ROS_ARGS = ('--ros-args', '-p', 'start_type_description_service:=false', '--')
+#: Longest spin of an ``EventsExecutor`` between two looks at the stop signals (s): how late
+#: at most a Ctrl-C is served on the nodes that run on it.
+EVENTS_POLL_S = 0.1
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
@@ -61,7 +65,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
     events_executor : bool, optional
         Spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``) instead of the
         ``SingleThreadedExecutor``. Only for a node that creates no guard condition (that
-        executor refuses them) and whose subscriptions take deserialized messages.
+        executor refuses them), whose subscriptions take deserialized messages and which
+        has no timer on sim time (that executor can fire one twice on a ``/clock`` and
+        skip the next period: ``rwbike_control.sensing.GridTimer``). A stop signal is
+        served within :data:`EVENTS_POLL_S` there.
 
     Returns
     -------
@@ -82,7 +89,11 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         except ValueError as err:
             return _refuse(name, err)
         executor.add_node(node)
-        shutdown.spin_until_stopped(executor, node, getattr(node, 'finished', None))
+        finished = getattr(node, 'finished', None)
+        if events_executor:
+            _spin_in_slices(executor, finished)
+        else:
+            executor.spin_until_future_complete(shutdown.stop_on_signals(node, finished))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -93,6 +104,16 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _spin_in_slices(executor, finished: Future | None) -> None:
+    # The EventsExecutor refuses the guard condition of shutdown.stop_on_signals, and in
+    # rclpy 7.1 its spin_until_future_complete without a timeout dispatches nothing at all;
+    # so slices of EVENTS_POLL_S, the stop signals looked at between two (on this thread:
+    # between two callbacks, as with the guard).
+    stop = finished if finished is not None else Future()
+    while not stop.done() and not shutdown.stop_requested():
+        executor.spin_until_future_complete(stop, timeout_sec=EVENTS_POLL_S)
 
 
 def _refuse(name: str, err: Exception) -> int:

@@ -2,9 +2,9 @@
 
 A signal never raises in a node process: it is recorded, wakes the executor through a guard
 condition and completes the future the node spins on (:func:`stop_on_signals`); a further
-one is recorded again, harmlessly. An ``EventsExecutor``, which refuses guard conditions,
-spins in slices of :data:`EVENTS_POLL_S` instead, the record looked at between two
-(:func:`spin_until_stopped`). From :func:`ignore_stop_signals`, which the entry helper
+one is recorded again, harmlessly (an ``EventsExecutor``, which refuses guard conditions, is
+spun in slices by the entry helper instead, :func:`stop_requested` looked at between two).
+From :func:`ignore_stop_signals`, which the entry helper
 calls as soon as the spin ends, both are ignored until the process has exited.
 Executables use :func:`rwbike_msgs_py.entry.run_node`; why it is done this way (rclpy's own
 handlers, CPython's finalization, ``ros2 launch``'s second SIGINT): ``docs/nodes.md``.
@@ -20,16 +20,11 @@ import sys
 import threading
 
 import rclpy
-from rclpy.executors import Executor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 #: The signals that stop a node.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-#: Longest spin of an ``EventsExecutor`` between two looks at the stop signals (s): how
-#: late at most a Ctrl-C is served there.
-EVENTS_POLL_S = 0.1
 
 _received: list[int] = []     # signals seen so far (in arrival order)
 _guards: list = []            # guard conditions to wake when one arrives
@@ -83,32 +78,6 @@ def stop_on_signals(node, future: Future | None = None) -> Future:
     if _received:
         guard.trigger()
     return future
-
-
-def spin_until_stopped(executor, node, future: Future | None = None) -> int | None:
-    """Spin ``executor`` (which has ``node``) until a stop signal or until ``future`` is done.
-
-    An rclpy ``Executor`` (``SingleThreadedExecutor``, ...) waits on
-    :func:`stop_on_signals`. An ``EventsExecutor`` (a C++ object, not an ``Executor``)
-    spins in slices of at most :data:`EVENTS_POLL_S`, the stop signals looked at between
-    two (on this thread, so between two callbacks as well): it refuses guard conditions,
-    and in rclpy 7.1 its ``spin_until_future_complete`` without a timeout dispatches
-    nothing at all.
-
-    Returns
-    -------
-    int or None
-        The first stop signal's number, or None when ``future`` ended the spin.
-    """
-    if isinstance(executor, Executor):
-        stop = stop_on_signals(node, future)
-        executor.spin_until_future_complete(stop)
-        return _received[0] if _received else None
-    _install()
-    stop = future if future is not None else Future()
-    while not stop.done() and not _received:
-        executor.spin_until_future_complete(stop, timeout_sec=EVENTS_POLL_S)
-    return _received[0] if _received else None
 
 
 def ignore_stop_signals() -> None:

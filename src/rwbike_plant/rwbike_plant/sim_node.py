@@ -32,7 +32,7 @@ thread —
 steady-clock timers (immune to ``use_sim_time``: the plant drives sim time, it must not wait
 on it) and the command subscription, which integrates a period when the command arrives.
 Nothing blocks, so a stop request is served within
-:data:`rwbike_msgs_py.shutdown.EVENTS_POLL_S` (:func:`rwbike_msgs_py.entry.run_node`).
+:data:`rwbike_msgs_py.entry.EVENTS_POLL_S` (:func:`rwbike_msgs_py.entry.run_node`).
 """
 
 from __future__ import annotations
