@@ -535,6 +535,8 @@ def _bad_wheel(stamp_ns: int, kind: int) -> JointState:
 #: Least wall time between two bad messages on a topic (s): a 100-deep input queue would need
 #: its node stalled for a whole second to overflow.
 BAD_INPUT_SPACING_S = 0.01
+#: Bad messages of each kind sent while the plant is frozen, before the run goes on.
+FROZEN_BAD_INPUTS = 30
 
 
 @pytest.mark.parametrize('strategy', ['lqr', 'nmpc'])
@@ -552,6 +554,12 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
     bad = {}   # topic -> (publisher, builder); only once the run is going (see below)
     sent = {t: 0 for t in (contract.IMU_RAW_TOPIC, contract.IMU_TOPIC, contract.WHEEL_TOPIC)}
     matched = {}
+    frozen = []   # the plant, while the first FROZEN_BAD_INPUTS of each kind go out
+
+    def publish_bad():
+        for topic, (pub, build) in bad.items():
+            pub.publish(build(obs.t_ns(), sent[topic] % 3))   # a plausible stamp
+            sent[topic] += 1
 
     def inject():
         if not obs.truth:
@@ -566,6 +574,11 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
                 Imu, contract.IMU_TOPIC, qos), _bad_imu)
             bad[contract.WHEEL_TOPIC] = (node.create_publisher(
                 JointState, contract.WHEEL_TOPIC, qos), _bad_wheel)
+            # Frozen until the first bad messages are out: a lockstep run is over in well
+            # under a second of wall time, which the wall-clock spacing below would
+            # otherwise turn into however few messages the machine's speed allows.
+            run.loop.pause('plant')
+            frozen.append('plant')
         # Once the node and the recorder are matched, on the writers' side and on the
         # nodes' own (a reader drops what a writer sends before it has matched that
         # writer), and a moment more for the recorder, publish one bad message each.
@@ -585,13 +598,18 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         # backlog of samples in a burst, and 250 bad messages in 0.3 s overflowed the
         # controller's 100-deep input queue (it counted 362 of 463).
         now = time.monotonic()
-        if (matched.get('at_ns') == obs.t_ns()
-                or now - matched.get('sent_at', -math.inf) < BAD_INPUT_SPACING_S):
+        if now - matched.get('sent_at', -math.inf) < BAD_INPUT_SPACING_S:
+            return
+        if frozen:
+            matched['sent_at'] = now
+            publish_bad()
+            if sent[contract.IMU_TOPIC] >= FROZEN_BAD_INPUTS:
+                run.loop.resume(frozen.pop())
+            return
+        if matched.get('at_ns') == obs.t_ns():
             return
         matched['at_ns'], matched['sent_at'] = obs.t_ns(), now
-        for topic, (pub, build) in bad.items():
-            pub.publish(build(obs.t_ns(), sent[topic] % 3))   # a plausible stamp
-            sent[topic] += 1
+        publish_bad()
 
     def refused(ctrl, source):
         return sum(int(v) for k, v in ctrl.items() if k.startswith(f'input_rejected:{source}:'))
@@ -608,9 +626,11 @@ def test_non_finite_input_never_gives_a_non_finite_command(tmp_path, processes, 
         run.wait_end(during=inject)
         ros_node.wait(all_counted, timeout=WAIT_S)
     finally:
+        if frozen:
+            run.loop.resume(frozen.pop())
         codes = run.stop()
     assert all(c == 0 for c in codes.values()), f'{codes}\n{run.logs()}'
-    assert all(n >= 30 for n in sent.values()), sent
+    assert all(n >= FROZEN_BAD_INPUTS for n in sent.values()), sent
     periods = int(round(duration / PERIOD_S))
     check_clean_run(run, periods)
     # Every command of the run's bag is finite and within the limit, one per period.
