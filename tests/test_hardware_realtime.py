@@ -75,6 +75,24 @@ def test_saved_runs_read_back_the_same(tmp_path):
     assert hr.load_runs(tmp_path / 'runs.json') == runs
 
 
+def test_runs_of_several_files_read_back_as_one_set(tmp_path):
+    first = [make_run(stack, 0, 0.004) for stack in hr.STACKS]
+    later = [make_run(stack, 1, 0.005) for stack in hr.STACKS]
+    hr.save_runs(first, tmp_path / 'a.json')
+    hr.save_runs(later, tmp_path / 'b.json')
+    runs = hr.load_runs(tmp_path / 'a.json', tmp_path / 'b.json')
+    assert runs == first + later
+    assert rows_by_criterion(runs)['mae_rad']['pairs'] == 2
+
+
+def test_the_same_run_in_two_files_is_refused(tmp_path):
+    hr.save_runs([make_run('link', 3, 0.004)], tmp_path / 'a.json')
+    hr.save_runs([make_run('link', 3, 0.005)], tmp_path / 'b.json')
+    with pytest.raises(ValueError, match=r'b.json and .*a.json both hold the link run of '
+                                         r'lqr from 2° with seed 3'):
+        hr.load_runs(tmp_path / 'a.json', tmp_path / 'b.json')
+
+
 def test_a_file_that_is_not_runs_is_refused(tmp_path):
     bad = tmp_path / 'bad.json'
     bad.write_text('{"stack": 1}')
@@ -84,6 +102,7 @@ def test_a_file_that_is_not_runs_is_refused(tmp_path):
 
 @pytest.mark.parametrize('argv, message', [
     (['--runs', '0'], 'runs must be at least 1, got 0'),
+    (['--first-seed', '-1'], 'first_seed must be 0 or more, got -1'),
     (['--strategies', 'foo'], "unknown strategy 'foo'; allowed: \\['lqr', 'lmpc', 'nmpc'\\]"),
     (['--window-s', 'nan'], 'window_s must be a positive number of seconds, got nan'),
     (['--load', '/nonexistent/runs.json'], 'is not a file of realtime runs'),

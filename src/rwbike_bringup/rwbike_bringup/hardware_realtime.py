@@ -237,15 +237,18 @@ def run_simulated(probe: Probe, folder: Path, strategy: str, tilt_deg: float, se
 
 
 def compare(strategies=STRATEGIES, tilts_deg=(2.0, 3.0), runs: int = 5,
-            window_s: float = 3.0, log_dir: str | None = None, progress=None
-            ) -> list[RealtimeRun]:
-    """``runs`` realtime runs of each stack per strategy and tilt (seeds 0 … runs-1, the
-    two stacks alternating); every run, in the order made.
+            window_s: float = 3.0, log_dir: str | None = None, progress=None,
+            first_seed: int = 0) -> list[RealtimeRun]:
+    """``runs`` realtime runs of each stack per strategy and tilt (seeds ``first_seed`` …
+    ``first_seed + runs - 1``, the two stacks alternating); every run, in the order made.
+    A later call with ``first_seed`` past the seeds of an earlier one adds new pairs to it
+    (:func:`load_runs` of both files).
 
     Raises
     ------
     ValueError
-        For an unknown strategy, fewer than one run or a bad window.
+        For an unknown strategy, fewer than one run, a negative first seed or a bad
+        window.
     RealtimeError
         When a run cannot be measured.
     """
@@ -254,6 +257,8 @@ def compare(strategies=STRATEGIES, tilts_deg=(2.0, 3.0), runs: int = 5,
             raise ValueError(f'unknown strategy {strategy!r}; allowed: {list(STRATEGIES)}')
     if runs < 1:
         raise ValueError(f'runs must be at least 1, got {runs}')
+    if first_seed < 0:
+        raise ValueError(f'first_seed must be 0 or more, got {first_seed}')
     if not (math.isfinite(window_s) and window_s > 0):
         raise ValueError(f'window_s must be a positive number of seconds, got {window_s}')
     isolate_dds(DEFAULT_DOMAIN_ID)
@@ -263,7 +268,7 @@ def compare(strategies=STRATEGIES, tilts_deg=(2.0, 3.0), runs: int = 5,
         with Probe('hardware_realtime_probe') as probe:
             for strategy in strategies:
                 for tilt in tilts_deg:
-                    for seed in range(runs):
+                    for seed in range(first_seed, first_seed + runs):
                         makers = (run_link, run_simulated)
                         for make in makers if seed % 2 == 0 else makers[::-1]:
                             folder = root / f'{strategy}-{tilt:g}-{seed}-{make.__name__}'
@@ -376,20 +381,33 @@ def save_runs(runs: list[RealtimeRun], path: str | Path) -> None:
     Path(path).write_text(json.dumps([dataclasses.asdict(r) for r in runs], indent=1))
 
 
-def load_runs(path: str | Path) -> list[RealtimeRun]:
-    """The runs of a file :func:`save_runs` wrote.
+def load_runs(*paths: str | Path) -> list[RealtimeRun]:
+    """The runs of the files :func:`save_runs` wrote, in the order given.
 
     Raises
     ------
     ValueError
-        When the file is not such a list of runs.
+        When a file is not such a list of runs, or when two files hold a run of the same
+        stack, case and seed (a pair must be one run of each stack).
     """
-    try:
-        items = json.loads(Path(path).read_text())
-        return [RealtimeRun(**{**item, 'faults': tuple(item.get('faults', ()))})
-                for item in items]
-    except (OSError, TypeError, json.JSONDecodeError) as err:
-        raise ValueError(f'{path} is not a file of realtime runs: {err}') from None
+    out: list[RealtimeRun] = []
+    where: dict = {}
+    for path in paths:
+        try:
+            items = json.loads(Path(path).read_text())
+            runs = [RealtimeRun(**{**item, 'faults': tuple(item.get('faults', ()))})
+                    for item in items]
+        except (OSError, TypeError, json.JSONDecodeError) as err:
+            raise ValueError(f'{path} is not a file of realtime runs: {err}') from None
+        for r in runs:
+            key = (r.stack, r.strategy, r.tilt_deg, r.seed)
+            if key in where:
+                raise ValueError(f'{path} and {where[key]} both hold the {r.stack} run of '
+                                 f'{r.strategy} from {r.tilt_deg:g}° with seed {r.seed}; '
+                                 'give each file its own seeds (--first-seed)')
+            where[key] = path
+        out += runs
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -399,13 +417,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--strategies', default=','.join(STRATEGIES))
     parser.add_argument('--tilts', default='2,3', help='initial tilts (deg), comma-separated')
     parser.add_argument('--runs', type=int, default=5, help='runs of each stack per case')
+    parser.add_argument('--first-seed', type=int, default=0,
+                        help='noise seed of the first run of a case (the next runs count up)')
     parser.add_argument('--window-s', type=float, default=3.0,
                         help='seconds after the release the criteria cover')
     parser.add_argument('--log-dir', default=None,
                         help='keep each run\'s logs and CSV here (default: a temporary dir)')
     parser.add_argument('--save', default=None, help='also write the runs to this JSON file')
-    parser.add_argument('--load', default=None,
-                        help='print the table of the runs in this JSON file (no new runs)')
+    parser.add_argument('--load', nargs='+', default=None, metavar='FILE',
+                        help='print the table of the runs in these JSON files (no new runs)')
     args = parser.parse_args(argv)
 
     def progress(r: RealtimeRun) -> None:
@@ -419,10 +439,10 @@ def main(argv: list[str] | None = None) -> int:
         strategies = [s for s in args.strategies.split(',') if s]
         tilts = [float(t) for t in args.tilts.split(',') if t]
         if args.load:
-            runs = load_runs(args.load)
+            runs = load_runs(*args.load)
         else:
             runs = compare(strategies, tilts, args.runs, args.window_s, args.log_dir,
-                           progress)
+                           progress, args.first_seed)
         if args.save:
             save_runs(runs, args.save)
     except (ValueError, RealtimeError) as err:
