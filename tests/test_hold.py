@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rwbike_imu.complementary import FilterConfig
+from rwbike_imu.complementary import FilterConfig, accel_roll
 from rwbike_plant import model, sensors
 from rwbike_plant.hold import DEFAULT_MIN_HOLD_S, HoldRelease
 from rwbike_plant.plant_core import PlantCore
@@ -136,7 +136,7 @@ def test_lockstep_holds_the_bike_at_rest_then_lets_go_at_a_boundary():
         if s.encoder is not None:
             assert s.encoder.angle == 0.0 and s.encoder.speed == 0.0
         if s.imu is not None:
-            assert sensors.accel_tilt(s.imu.accel) == pytest.approx(tilt, abs=1e-12)
+            assert accel_roll(s.imu.accel) == pytest.approx(tilt, abs=1e-12)
             np.testing.assert_allclose(s.imu.gyro, [BIAS, 0.0, 0.0], atol=1e-15)
     assert [s.stamp_ns for s in held if s.truth is not None] == [
         START + 10 * MS * k for k in range(151)]

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rwbike_imu.complementary import accel_roll
 from rwbike_plant import model, plant_core, sensors
 from rwbike_plant.plant_core import PlantCore
 from rwbike_plant.plant_drivers import LockstepPlant, RealtimePlant
@@ -32,7 +33,7 @@ def _core(preset='paper', x0=TILT_2DEG, start_ns=1_000_000_000, noise=0.0,
 def test_accelerometer_at_rest_gives_the_tilt(tilt_deg):
     tilt = math.radians(tilt_deg)
     sample = _imu(height=0.25).sample(tilt, 0.0, 0.0)
-    assert sensors.accel_tilt(sample.accel) == pytest.approx(tilt, abs=1e-12)
+    assert accel_roll(sample.accel) == pytest.approx(tilt, abs=1e-12)
     assert np.linalg.norm(sample.accel) == pytest.approx(G)
     assert sample.accel[0] == 0.0
 

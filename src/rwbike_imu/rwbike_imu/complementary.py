@@ -194,7 +194,11 @@ class Calibration:
 
 
 def accel_roll(accel) -> float:
-    """Roll seen by the accelerometer, ``atan2(a_y, a_z)`` (rad)."""
+    """Roll seen by the accelerometer alone, ``atan2(a_y, a_z)`` (rad): the tilt.
+
+    Exact at rest (any tilt in (-π, π]); off by the frame's own acceleration when moving
+    (``rwbike_plant.sensors``, the specific force).
+    """
     return math.atan2(float(accel[1]), float(accel[2]))
 
 

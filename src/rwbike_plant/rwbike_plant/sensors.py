@@ -23,8 +23,8 @@ IMU sits at ``p = r z_imu``; since ``d(y_imu)/dt = θ̇ z_imu`` and ``d(z_imu)/d
     f_y = g sin θ - r θ̈      (gravity, and the tangential acceleration of the tilting frame)
     f_z = g cos θ - r θ̇²     (gravity, and the centripetal acceleration towards the axis)
 
-At rest ``atan2(f_y, f_z) = θ``: the accelerometer's roll is the tilt (see
-:func:`accel_tilt`). The complementary filter uses exactly this.
+At rest ``atan2(f_y, f_z) = θ``: the accelerometer's roll is the tilt. The IMU filters read
+it so (``rwbike_imu.complementary.accel_roll``).
 
 Gyro. The frame's angular velocity is ``θ̇ x_imu``, so ``ω = (θ̇, 0, 0)`` plus a constant bias
 on x and white noise on every axis. The reaction wheel spins about an axis parallel to x but
@@ -86,14 +86,6 @@ def specific_force(tilt: float, tilt_rate: float, tilt_acc: float, imu_height_m:
         gravity_m_s2 * math.sin(tilt) - imu_height_m * tilt_acc,
         gravity_m_s2 * math.cos(tilt) - imu_height_m * tilt_rate ** 2,
     ])
-
-
-def accel_tilt(accel) -> float:
-    """Tilt seen by the accelerometer alone: ``atan2(f_y, f_z)`` (rad).
-
-    Exact at rest (any tilt in (-π, π]); off by the frame's own acceleration when moving.
-    """
-    return math.atan2(float(accel[1]), float(accel[2]))
 
 
 #: The stream of a seed (``default_rng([seed, stream])``) the noise of the free run comes
