@@ -390,6 +390,17 @@ def test_lockstep_criteria_equal_offline_simulation(tmp_path, ros_node, strategy
     np.testing.assert_allclose(truth, offline.x, rtol=0, atol=1e-6)
 
 
+def assert_equals_offline_loop(run, strategy: str, solver: str, tilt_deg: float,
+                               duration_s: float) -> None:
+    """The lockstep run's true state from t_0 on (the held samples before it are the initial
+    state, checked by run_lockstep) equals the offline loop's with the same strategy and
+    solver: its physics steps (1 ms) at the run's 100 Hz samples."""
+    offline = closed_loop.simulate(make_strategy(strategy, StrategyConfig(), solver=solver),
+                                   closed_loop.initial_state(tilt_deg), duration_s)
+    samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
+    np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
+
+
 #: The solver variants besides each strategy's default, in a lockstep run equal to the
 #: offline loop. ``ipopt`` has a test of its own below: its solves take up to several ms of
 #: CPU at N = 5, past the supervisor's budget on a loaded machine, and the LQR fallback on
@@ -408,12 +419,7 @@ def test_lockstep_with_another_solver_equals_its_offline_simulation(tmp_path, ro
                        label=f'{strategy}/{solver}')
     diag = run.controller_diag()
     assert diag[f'{strategy}_solver'] == solver and diag.get('fallback_ticks', '0') == '0', diag
-    offline = closed_loop.simulate(make_strategy(strategy, StrategyConfig(), solver=solver),
-                                   closed_loop.initial_state(3.0), duration)
-    # From t_0 on (the held samples before it are the initial state, checked by run_lockstep):
-    # the offline loop's physics steps (1 ms) at the run's 100 Hz samples.
-    samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
-    np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
+    assert_equals_offline_loop(run, strategy, solver, 3.0, duration)
 
 
 def test_lockstep_with_ipopt_answers_every_tick_and_balances(tmp_path, ros_node):
@@ -430,11 +436,7 @@ def test_lockstep_with_ipopt_answers_every_tick_and_balances(tmp_path, ros_node)
     late = run.t_s >= duration - 0.5
     assert np.abs(run.tilt_deg[late]).max() < 0.5, np.abs(run.tilt_deg[late]).max()
     if diag.get('fallback_ticks', '0') == '0':
-        offline = closed_loop.simulate(
-            make_strategy('nmpc', StrategyConfig(), solver='ipopt'),
-            closed_loop.initial_state(3.0), duration)
-        samples = np.rint(run.t_s[run.free] / 0.001).astype(int)
-        np.testing.assert_allclose(run.truth[run.free], offline.x[samples], rtol=0, atol=1e-6)
+        assert_equals_offline_loop(run, 'nmpc', 'ipopt', 3.0, duration)
 
 
 # --- switching while the loop runs --------------------------------------------------------------
