@@ -71,8 +71,8 @@ def test_the_bootstrap_interval_needs_two_runs_a_side():
 def test_saved_runs_read_back_the_same(tmp_path):
     runs = [make_run('link', 0, 0.004), make_run('simulated plant', 0, 0.005, math.inf,
                                                  ['+0.50 s: stale:imu'])]
-    hr.save_runs(runs, tmp_path / 'runs.json')
-    assert hr.load_runs(tmp_path / 'runs.json') == runs
+    hr.save_runs(runs, tmp_path / 'new' / 'runs.json')   # a folder that is not there yet
+    assert hr.load_runs(tmp_path / 'new' / 'runs.json') == runs
 
 
 def test_runs_of_several_files_read_back_as_one_set(tmp_path):
@@ -98,6 +98,13 @@ def test_a_file_that_is_not_runs_is_refused(tmp_path):
     bad.write_text('{"stack": 1}')
     with pytest.raises(ValueError, match='bad.json is not a file of realtime runs'):
         hr.load_runs(bad)
+
+
+def test_a_save_path_that_is_a_folder_is_refused_before_any_run(tmp_path, capsys):
+    assert hr.main(['--save', str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f'cannot write the runs to {tmp_path}: it is a folder' in err
+    assert 'Traceback' not in err
 
 
 @pytest.mark.parametrize('argv, message', [

@@ -38,6 +38,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import statistics
 import sys
 import tempfile
@@ -377,8 +378,21 @@ def _paired(runs, strategy, tilt, key, scale) -> dict:
 
 
 def save_runs(runs: list[RealtimeRun], path: str | Path) -> None:
-    """Write the runs to a JSON file (:func:`load_runs` reads it back)."""
-    Path(path).write_text(json.dumps([dataclasses.asdict(r) for r in runs], indent=1))
+    """Write the runs to a JSON file (:func:`load_runs` reads it back), making its folder
+    when there is none."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps([dataclasses.asdict(r) for r in runs], indent=1))
+
+
+def check_writable(path: str | Path) -> None:
+    """Make the folder of ``path`` if there is none; ValueError when a file could not be
+    written there (the folder is not writable, or the path is a folder)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir() or not os.access(path.parent, os.W_OK):
+        raise ValueError(f'cannot write the runs to {path}: '
+                         + ('it is a folder' if path.is_dir() else 'its folder is not writable'))
 
 
 def load_runs(*paths: str | Path) -> list[RealtimeRun]:
@@ -441,11 +455,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.load:
             runs = load_runs(*args.load)
         else:
+            if args.save:
+                check_writable(args.save)   # now, not after the runs
             runs = compare(strategies, tilts, args.runs, args.window_s, args.log_dir,
                            progress, args.first_seed)
         if args.save:
             save_runs(runs, args.save)
-    except (ValueError, RealtimeError) as err:
+    except (ValueError, OSError, RealtimeError) as err:
         print(f'{parser.prog}: error: {err}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
